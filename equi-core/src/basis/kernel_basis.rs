@@ -232,14 +232,14 @@ impl KernelBasis {
         v
     }
 
-    /// The largest violation of `k(g x) = rho_out(g) k(x) rho_in(g)^T` over the elements and
-    /// `points`, relative to the largest |k(x)|.
+    /// The largest absolute violation of `k(g x) = rho_out(g) k(x) rho_in(g)^T` over the
+    /// elements (normalised as escnn does) and `points`.
     pub fn constraint_error(&self, g: GroupElement, points: &[[f64; 2]]) -> f64 {
         constraint_error(&self.rep_in, &self.rep_out, g, points, self.dim(), |p| self.sample(p))
     }
 }
 
-/// The relative violation of the kernel constraint by any sampler returning
+/// The largest absolute violation of the kernel constraint by any sampler returning
 /// `[dim, out, in, points]` (e.g. a deliberately wrong basis, to show the check can fail).
 pub fn constraint_error(
     rep_in: &Representation,
@@ -261,17 +261,16 @@ pub fn constraint_error(
     let (at_x, at_gx) = (sampler(points), sampler(&moved));
     let (out, inp, n) = (rep_out.size(), rep_in.size(), points.len());
     let (ro, ri) = (rep_out.matrix(g), rep_in.matrix(g));
-    let (mut err, mut scale) = (0.0f64, 0.0f64);
+    let mut err = 0.0f64;
     for b in 0..dim {
         for p in 0..n {
             let get = |v: &[f64], o: usize, i: usize| v[((b * out + o) * inp + i) * n + p];
             let kx = DMatrix::from_fn(out, inp, |o, i| get(&at_x, o, i));
             let kgx = DMatrix::from_fn(out, inp, |o, i| get(&at_gx, o, i));
             err = err.max((kgx - &ro * &kx * ri.transpose()).amax());
-            scale = scale.max(kx.amax());
         }
     }
-    err / scale.max(1e-300)
+    err
 }
 
 /// escnn's `normalize_basis` followed by its drop of elements that vanish on the grid.

@@ -1,3 +1,23 @@
-//! equi-nn: equivariant burn modules (field types, R2Conv, pointwise layers, pooling, encoders,
-//! Frame Averaging). Nothing is built here yet: the layers arrive with the equi-nn issues, on top
-//! of the bases of `equi-core`.
+//! equi-nn: equivariant burn modules on the steerable bases of `equi-core`.
+//!
+//! - [`FieldType`] and [`GeometricTensor`]: feature maps that know how they transform, and the
+//!   group action on them;
+//! - [`R2Conv`]: G-steerable convolution, exportable to a plain burn `Conv2d`;
+//! - pointwise nonlinearities, pooling and group pooling;
+//! - [`encoder`]: the paper's equivariant ResNet encoder.
+#![warn(missing_docs)]
+
+pub mod encoder;
+pub mod error;
+pub mod field_type;
+pub mod geometric_tensor;
+pub mod pointwise;
+pub mod pooling;
+pub mod r2conv;
+
+pub use error::{NnError, Result};
+pub use field_type::{FieldRun, FieldType};
+pub use geometric_tensor::GeometricTensor;
+pub use pointwise::{Nonlinearity, PointwiseNonlinearity};
+pub use pooling::{GroupPooling, PointwiseMaxPool};
+pub use r2conv::{R2Conv, R2ConvConfig};

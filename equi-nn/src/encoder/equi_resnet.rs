@@ -1,0 +1,300 @@
+//! The paper's equivariant encoder ("Equi Enc", DESIGN.md section 6): a C_N-steerable ResNet on
+//! regular fields. At the paper configuration (C8, 3x76x76) it has 1,331,056 parameters, as
+//! escnn builds it:
+//!
+//! ```text
+//! R2Conv(3 trivial -> 8 regular, k5) + ReLU            76 -> 72
+//! 2 x ResBlock per stage, widths 8, 16, 32, 64; MaxPool 2, 2, 2, 3 after each stage
+//! R2Conv(64 -> 128 regular, k3)                        3 -> 1: 128 x N features
+//! ResBlock = R2Conv k3 pad 1, ReLU, R2Conv k3 pad 1, + skip (1x1 R2Conv, no bias, when the
+//! widths differ), ReLU.
+//! ```
+
+use burn::config::Config;
+use burn::module::Module;
+use burn::nn::conv::Conv2d;
+use burn::tensor::activation::relu;
+use burn::tensor::module::max_pool2d;
+use burn::tensor::ops::MaxPoolOptions;
+use burn::tensor::{Device, Tensor};
+use equi_core::Group;
+
+use super::{FeatureRepresentation, ImageEncoder};
+use crate::error::NnError;
+use crate::field_type::FieldType;
+use crate::geometric_tensor::GeometricTensor;
+use crate::pointwise::{Nonlinearity, PointwiseNonlinearity};
+use crate::pooling::PointwiseMaxPool;
+use crate::r2conv::{R2Conv, R2ConvConfig};
+
+/// Configuration of an [`EquiResNetEncoder`]; the defaults are the paper's.
+#[derive(Config, Debug)]
+pub struct EquiResNetEncoderConfig {
+    /// N of C_N.
+    #[config(default = 8)]
+    pub group_order: usize,
+    /// Image channels (trivial fields).
+    #[config(default = 3)]
+    pub in_channels: usize,
+    /// Square input size in pixels.
+    #[config(default = 76)]
+    pub input_size: usize,
+    /// Regular fields after the k5 stem.
+    #[config(default = 8)]
+    pub stem_fields: usize,
+    /// Regular fields of each stage.
+    #[config(default = "vec![8, 16, 32, 64]")]
+    pub stage_fields: Vec<usize>,
+    /// Max-pool size after each stage.
+    #[config(default = "vec![2, 2, 2, 3]")]
+    pub pools: Vec<usize>,
+    /// Residual blocks per stage.
+    #[config(default = 2)]
+    pub blocks_per_stage: usize,
+    /// Regular fields of the output.
+    #[config(default = 128)]
+    pub out_fields: usize,
+}
+
+/// One residual block on regular fields.
+#[derive(Module, Debug)]
+pub struct EquiResBlock {
+    /// First k3 convolution (padding 1).
+    pub conv1: R2Conv,
+    /// Second k3 convolution (padding 1).
+    pub conv2: R2Conv,
+    /// 1x1 projection without bias when the widths differ.
+    pub skip: Option<R2Conv>,
+    relu_mid: PointwiseNonlinearity,
+    relu_out: PointwiseNonlinearity,
+}
+
+impl EquiResBlock {
+    fn new(
+        group: Group,
+        fields_in: usize,
+        fields_out: usize,
+        device: &Device,
+    ) -> crate::Result<Self> {
+        let (ti, to) =
+            (FieldType::regular(group, fields_in), FieldType::regular(group, fields_out));
+        let skip = if fields_in != fields_out {
+            Some(R2ConvConfig::new(ti.clone(), to.clone(), 1).with_bias(false).init(device)?)
+        } else {
+            None
+        };
+        Ok(Self {
+            conv1: R2ConvConfig::new(ti, to.clone(), 3).with_padding(1).init(device)?,
+            conv2: R2ConvConfig::new(to.clone(), to.clone(), 3).with_padding(1).init(device)?,
+            skip,
+            relu_mid: PointwiseNonlinearity::new(to.clone(), Nonlinearity::Relu)?,
+            relu_out: PointwiseNonlinearity::new(to, Nonlinearity::Relu)?,
+        })
+    }
+
+    /// `relu(conv2(relu(conv1(x))) + skip(x))`.
+    pub fn forward(&self, x: GeometricTensor) -> crate::Result<GeometricTensor> {
+        let shortcut = match &self.skip {
+            Some(s) => s.forward(x.clone())?.tensor,
+            None => x.tensor.clone(),
+        };
+        let h = self.conv2.forward(self.relu_mid.forward(self.conv1.forward(x)?)?)?;
+        let sum = GeometricTensor { tensor: h.tensor + shortcut, field_type: h.field_type };
+        self.relu_out.forward(sum)
+    }
+}
+
+/// The paper's C_N equivariant ResNet encoder (see the module docs).
+#[derive(Module, Debug)]
+pub struct EquiResNetEncoder {
+    /// k5 stem, trivial -> regular.
+    pub stem: R2Conv,
+    /// Residual blocks, stage by stage.
+    pub blocks: Vec<EquiResBlock>,
+    /// Spatial max pools, one per stage.
+    pools: Vec<PointwiseMaxPool>,
+    /// k3 head to the output fields.
+    pub head: R2Conv,
+    stem_relu: PointwiseNonlinearity,
+    blocks_per_stage: usize,
+    in_channels: usize,
+    input_size: usize,
+    group_order: usize,
+    out_fields: usize,
+}
+
+impl EquiResNetEncoderConfig {
+    /// The small preset used on CPU: C8, widths 4-8-8-16, 32 output fields.
+    pub fn cpu() -> Self {
+        Self::new().with_stem_fields(4).with_stage_fields(vec![4, 8, 8, 16]).with_out_fields(32)
+    }
+
+    fn check(&self) -> crate::Result<usize> {
+        let bad = |reason: String| NnError::Config { layer: "EquiResNetEncoder".into(), reason };
+        if self.stage_fields.len() != self.pools.len() || self.stage_fields.is_empty() {
+            return Err(bad(format!(
+                "{} stages but {} pool sizes: give one pool size per stage",
+                self.stage_fields.len(),
+                self.pools.len()
+            )));
+        }
+        if self.input_size < 5 {
+            return Err(bad(format!("input {0}x{0} is smaller than the k5 stem", self.input_size)));
+        }
+        let mut size = self.input_size - 4;
+        for (i, &p) in self.pools.iter().enumerate() {
+            if p == 0 || !size.is_multiple_of(p) {
+                return Err(bad(format!(
+                    "stage {i} feature map {size}x{size} is not a multiple of its pool size {p}: \
+                     pick an input size so that every pool divides (the paper: 76)"
+                )));
+            }
+            size /= p;
+        }
+        if size < 3 {
+            return Err(bad(format!(
+                "the head's k3 conv needs at least 3x3, the last stage gives {size}x{size}"
+            )));
+        }
+        Ok(size - 2)
+    }
+
+    /// Builds the encoder; errors on sizes that do not pool evenly or shrink below the head.
+    pub fn init(&self, device: &Device) -> crate::Result<EquiResNetEncoder> {
+        self.check()?;
+        let group = Group::cyclic(self.group_order).map_err(NnError::from)?;
+        let stem_out = FieldType::regular(group, self.stem_fields);
+        let stem =
+            R2ConvConfig::new(FieldType::trivial(group, self.in_channels), stem_out.clone(), 5)
+                .init(device)?;
+        let mut blocks = vec![];
+        let mut pools = vec![];
+        let mut width = self.stem_fields;
+        for (&fields, &pool) in self.stage_fields.iter().zip(&self.pools) {
+            for _ in 0..self.blocks_per_stage.max(1) {
+                blocks.push(EquiResBlock::new(group, width, fields, device)?);
+                width = fields;
+            }
+            pools.push(PointwiseMaxPool::new(FieldType::regular(group, fields), pool)?);
+        }
+        let head = R2ConvConfig::new(
+            FieldType::regular(group, width),
+            FieldType::regular(group, self.out_fields),
+            3,
+        )
+        .init(device)?;
+        Ok(EquiResNetEncoder {
+            stem,
+            blocks,
+            pools,
+            head,
+            stem_relu: PointwiseNonlinearity::new(stem_out, Nonlinearity::Relu)?,
+            blocks_per_stage: self.blocks_per_stage.max(1),
+            in_channels: self.in_channels,
+            input_size: self.input_size,
+            group_order: self.group_order,
+            out_fields: self.out_fields,
+        })
+    }
+}
+
+impl EquiResNetEncoder {
+    fn check_input(&self, images: &Tensor<4>) -> crate::Result<()> {
+        let d = images.dims();
+        if d[1] != self.in_channels || d[2] != self.input_size || d[3] != self.input_size {
+            return Err(NnError::Shape {
+                layer: "EquiResNetEncoder".into(),
+                reason: format!(
+                    "images {d:?}, expected [batch, {}, {}, {}]",
+                    self.in_channels, self.input_size, self.input_size
+                ),
+            });
+        }
+        Ok(())
+    }
+
+    /// `[B, C, H, W] -> [B, out_fields * N, h, w]` before the final spatial max.
+    pub fn forward_map(&self, images: Tensor<4>) -> crate::Result<GeometricTensor> {
+        self.check_input(&images)?;
+        let x = GeometricTensor::new(images, self.stem.in_type().clone())?;
+        let mut x = self.stem_relu.forward(self.stem.forward(x)?)?;
+        for (i, block) in self.blocks.iter().enumerate() {
+            x = block.forward(x)?;
+            if (i + 1) % self.blocks_per_stage == 0 {
+                x = self.pools[i / self.blocks_per_stage].forward(x)?;
+            }
+        }
+        self.head.forward(x)
+    }
+
+    /// The plain-burn inference form: every filter expanded once into a `Conv2d`.
+    pub fn export(&self) -> ExportedEquiResNet {
+        ExportedEquiResNet {
+            stem: self.stem.export(),
+            blocks: self
+                .blocks
+                .iter()
+                .map(|b| ExportedBlock {
+                    conv1: b.conv1.export(),
+                    conv2: b.conv2.export(),
+                    skip: b.skip.as_ref().map(R2Conv::export),
+                })
+                .collect(),
+            pools: self.pools.iter().map(|p| p.kernel_size()).collect(),
+            head: self.head.export(),
+            blocks_per_stage: self.blocks_per_stage,
+        }
+    }
+}
+
+impl ImageEncoder for EquiResNetEncoder {
+    /// `[B, C, H, W] -> [B, out_fields * N]` (a global spatial max if the head leaves more than 1x1).
+    fn encode(&self, images: Tensor<4>) -> crate::Result<Tensor<2>> {
+        let y = self.forward_map(images)?.tensor;
+        let [b, c, _, _] = y.dims();
+        Ok(y.max_dims(&[2, 3]).reshape([b, c]))
+    }
+
+    fn output(&self) -> FeatureRepresentation {
+        FeatureRepresentation::Regular { group_order: self.group_order, fields: self.out_fields }
+    }
+}
+
+/// One exported residual block.
+#[derive(Module, Debug)]
+pub struct ExportedBlock {
+    conv1: Conv2d,
+    conv2: Conv2d,
+    skip: Option<Conv2d>,
+}
+
+/// [`EquiResNetEncoder`] as plain burn modules (no basis expansion at run time).
+#[derive(Module, Debug)]
+pub struct ExportedEquiResNet {
+    stem: Conv2d,
+    blocks: Vec<ExportedBlock>,
+    pools: Vec<usize>,
+    head: Conv2d,
+    blocks_per_stage: usize,
+}
+
+impl ExportedEquiResNet {
+    /// `[B, C, H, W] -> [B, features]`, the same function as the equivariant encoder.
+    pub fn forward(&self, images: Tensor<4>) -> Tensor<2> {
+        let mut x = relu(self.stem.forward(images));
+        for (i, b) in self.blocks.iter().enumerate() {
+            let shortcut = match &b.skip {
+                Some(s) => s.forward(x.clone()),
+                None => x.clone(),
+            };
+            x = relu(b.conv2.forward(relu(b.conv1.forward(x))) + shortcut);
+            if (i + 1) % self.blocks_per_stage == 0 {
+                let k = self.pools[i / self.blocks_per_stage];
+                x = max_pool2d(x, MaxPoolOptions::new([k, k]));
+            }
+        }
+        let y = self.head.forward(x);
+        let [b, c, _, _] = y.dims();
+        y.max_dims(&[2, 3]).reshape([b, c])
+    }
+}

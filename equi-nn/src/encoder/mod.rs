@@ -1,0 +1,47 @@
+//! Image encoders for the policy, behind one interface: an image batch in, a feature vector
+//! out, plus the declared representation of the features.
+
+mod equi_resnet;
+
+pub use equi_resnet::{
+    EquiResBlock, EquiResNetEncoder, EquiResNetEncoderConfig, ExportedEquiResNet,
+};
+
+use burn::tensor::Tensor;
+
+use crate::error::Result;
+
+/// How the output features of an encoder transform.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FeatureRepresentation {
+    /// `fields` regular fields of C_N, field-major: feature `f * N + j` belongs to element r^j.
+    Regular {
+        /// N.
+        group_order: usize,
+        /// Number of regular fields.
+        fields: usize,
+    },
+    /// Plain features with no declared symmetry.
+    Plain {
+        /// Feature count.
+        dim: usize,
+    },
+}
+
+impl FeatureRepresentation {
+    /// The feature count.
+    pub fn dim(&self) -> usize {
+        match *self {
+            Self::Regular { group_order, fields } => group_order * fields,
+            Self::Plain { dim } => dim,
+        }
+    }
+}
+
+/// An image encoder: `[B, C, H, W] -> [B, output().dim()]`.
+pub trait ImageEncoder {
+    /// Encodes an image batch.
+    fn encode(&self, images: Tensor<4>) -> Result<Tensor<2>>;
+    /// The representation of the features.
+    fn output(&self) -> FeatureRepresentation;
+}

@@ -1,0 +1,51 @@
+//! Pointwise nonlinearities on permutation fields (trivial, regular): they commute with
+//! channel permutations, so they keep equivariance; on other fields they are refused.
+
+use burn::module::Module;
+use burn::tensor::activation::{elu, relu};
+
+use crate::error::{NnError, Result};
+use crate::field_type::FieldType;
+use crate::geometric_tensor::GeometricTensor;
+
+/// Which pointwise function.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Nonlinearity {
+    /// `max(x, 0)`.
+    Relu,
+    /// `x` for x > 0, `alpha (e^x - 1)` otherwise.
+    Elu(f64),
+}
+
+/// A pointwise nonlinearity bound to a field type (escnn's `ReLU` / `ELU`).
+#[derive(Module, Debug)]
+pub struct PointwiseNonlinearity {
+    #[module(skip)]
+    field_type: FieldType,
+    #[module(skip)]
+    kind: Nonlinearity,
+}
+
+impl PointwiseNonlinearity {
+    /// Errors if a field of `field_type` is not a permutation representation.
+    pub fn new(field_type: FieldType, kind: Nonlinearity) -> Result<Self> {
+        field_type.check_pointwise(&format!("{kind:?} on {field_type}"), &format!("{kind:?}"))?;
+        Ok(Self { field_type, kind })
+    }
+
+    /// `[B, C, H, W] -> [B, C, H, W]`.
+    pub fn forward(&self, x: GeometricTensor) -> Result<GeometricTensor> {
+        if x.field_type != self.field_type {
+            return Err(NnError::FieldTypeMismatch {
+                layer: format!("{:?}", self.kind),
+                expected: self.field_type.to_string(),
+                actual: x.field_type.to_string(),
+            });
+        }
+        let tensor = match self.kind {
+            Nonlinearity::Relu => relu(x.tensor),
+            Nonlinearity::Elu(alpha) => elu(x.tensor, alpha),
+        };
+        Ok(GeometricTensor { tensor, field_type: x.field_type })
+    }
+}

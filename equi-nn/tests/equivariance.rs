@@ -1,0 +1,274 @@
+//! Equivariance of every layer and of the encoder under explicit group elements, the export,
+//! gradients, the parameter count of the paper encoder, and bad input.
+
+use burn::module::Module;
+use burn::nn::conv::Conv2dConfig;
+use burn::optim::{AdamWConfig, GradientsParams};
+use burn::tensor::{Device, Distribution, Tensor};
+use equi_core::{Group, GroupElement, IrrepId, Representation};
+use equi_nn::encoder::{EquiResNetEncoderConfig, ImageEncoder};
+use equi_nn::geometric_tensor::{is_grid_symmetry, transform_image};
+use equi_nn::{
+    FieldType, GeometricTensor, GroupPooling, NnError, Nonlinearity, PointwiseMaxPool,
+    PointwiseNonlinearity, R2ConvConfig,
+};
+
+fn device() -> Device {
+    let d = Device::flex();
+    d.seed(0);
+    d
+}
+
+fn random(shape: [usize; 4], device: &Device) -> Tensor<4> {
+    Tensor::random(shape, Distribution::Normal(0.0, 1.0), device)
+}
+
+fn rel_err(a: Tensor<4>, b: Tensor<4>) -> f32 {
+    let scale = b.clone().abs().max().into_scalar::<f32>();
+    (a - b).abs().max().into_scalar::<f32>() / scale.max(1e-12)
+}
+
+/// The elements of `group` that map the pixel grid onto itself.
+fn exact_elements(group: Group) -> Vec<GroupElement> {
+    group.elements().into_iter().filter(|&g| is_grid_symmetry(group, g)).collect()
+}
+
+/// `max over g of |f(g . x) - g . f(x)| / |f(x)|` for a map between geometric tensors.
+fn equivariance_error(
+    x: &GeometricTensor,
+    elements: &[GroupElement],
+    f: impl Fn(GeometricTensor) -> GeometricTensor,
+) -> f32 {
+    let fx = f(x.clone());
+    elements
+        .iter()
+        .map(|&g| rel_err(f(x.transform(g).unwrap()).tensor, fx.transform(g).unwrap().tensor))
+        .fold(0.0, f32::max)
+}
+
+fn field_types(group: Group) -> Vec<FieldType> {
+    let reg = Representation::regular(group);
+    let t = Representation::trivial(group);
+    let last = *group.irreps().last().unwrap();
+    let irrep = Representation::irrep(group, last).unwrap();
+    vec![
+        FieldType::trivial(group, 3),
+        FieldType::regular(group, 2),
+        FieldType::new(group, vec![t.clone(), reg.clone(), irrep.clone(), reg, t]).unwrap(),
+        FieldType::new(group, vec![irrep.clone(), irrep]).unwrap(),
+    ]
+}
+
+fn groups() -> Vec<Group> {
+    vec![Group::cyclic(4).unwrap(), Group::dihedral(4).unwrap(), Group::cyclic(8).unwrap()]
+}
+
+#[test]
+fn r2conv_is_equivariant_for_quarter_turns_and_flips() {
+    let dev = device();
+    for group in groups() {
+        let els = exact_elements(group);
+        assert!(els.len() >= 4);
+        for ti in field_types(group) {
+            for to in field_types(group) {
+                for (k, pad, stride) in [(3, 1, 1), (5, 2, 1), (3, 0, 2)] {
+                    let conv = match R2ConvConfig::new(ti.clone(), to.clone(), k)
+                        .with_padding(pad)
+                        .with_stride(stride)
+                        .init(&dev)
+                    {
+                        Ok(c) => c,
+                        // e.g. trivial -> psi_4 of C8 needs frequency 4 > the k3 cutoff.
+                        Err(NnError::Core(equi_core::EquiError::EmptyBasis { .. })) => continue,
+                        Err(e) => panic!("{e}"),
+                    };
+                    // Non-zero bias so that the bias expansion is exercised.
+                    let conv = conv.map(&mut RandomiseBias);
+                    let x = GeometricTensor::new(random([2, ti.size(), 9, 9], &dev), ti.clone())
+                        .unwrap();
+                    let err = equivariance_error(&x, &els, |x| conv.forward(x).unwrap());
+                    assert!(err < 1e-5, "{group} {ti} -> {to} k{k}: {err:.2e}");
+                }
+            }
+        }
+    }
+}
+
+/// Fills every rank-2 parameter with random values (the bias starts at zero).
+struct RandomiseBias;
+impl burn::module::ModuleMapper for RandomiseBias {
+    fn map_float<const D: usize>(
+        &mut self,
+        param: burn::module::Param<Tensor<D>>,
+    ) -> burn::module::Param<Tensor<D>> {
+        param.map(|t| t.random_like(Distribution::Normal(0.0, 0.5)))
+    }
+}
+
+#[test]
+fn negative_control_a_plain_conv2d_is_not_equivariant() {
+    let dev = device();
+    let group = Group::cyclic(4).unwrap();
+    let ft = FieldType::regular(group, 2);
+    let conv = Conv2dConfig::new([8, 8], [3, 3]).init(&dev);
+    let x = GeometricTensor::new(random([1, 8, 9, 9], &dev), ft.clone()).unwrap();
+    let err = equivariance_error(&x, &exact_elements(group), |x| {
+        GeometricTensor::new(conv.forward(x.tensor), ft.clone()).unwrap()
+    });
+    assert!(err > 0.1, "a plain Conv2d passed: {err:.2e}");
+}
+
+#[test]
+fn pointwise_and_pooling_layers_are_equivariant() {
+    let dev = device();
+    for group in groups() {
+        let els = exact_elements(group);
+        let ft = FieldType::new(
+            group,
+            vec![Representation::trivial(group), Representation::regular(group)],
+        )
+        .unwrap();
+        let x = GeometricTensor::new(random([2, ft.size(), 8, 8], &dev), ft.clone()).unwrap();
+        for kind in [Nonlinearity::Relu, Nonlinearity::Elu(1.0)] {
+            let nl = PointwiseNonlinearity::new(ft.clone(), kind).unwrap();
+            assert!(equivariance_error(&x, &els, |x| nl.forward(x).unwrap()) < 1e-6);
+        }
+        let pool = PointwiseMaxPool::new(ft.clone(), 2).unwrap();
+        assert!(equivariance_error(&x, &els, |x| pool.forward(x).unwrap()) < 1e-6);
+        let gp = GroupPooling::new(ft.clone()).unwrap();
+        let y = gp.forward(x.clone()).unwrap();
+        assert_eq!(y.tensor.dims(), [2, 2, 8, 8]);
+        // Invariant fibres: only the pixels move.
+        for &g in &els {
+            let lhs = gp.forward(x.transform(g).unwrap()).unwrap().tensor;
+            let rhs = transform_image(y.tensor.clone(), group, g);
+            assert!(rel_err(lhs, rhs) < 1e-6);
+        }
+    }
+}
+
+#[test]
+fn export_gives_the_same_output() {
+    let dev = device();
+    let group = Group::dihedral(4).unwrap();
+    for ti in field_types(group) {
+        for to in field_types(group) {
+            let Ok(conv) = R2ConvConfig::new(ti.clone(), to.clone(), 3).with_padding(1).init(&dev)
+            else {
+                continue;
+            };
+            let conv = conv.map(&mut RandomiseBias);
+            let x = random([2, ti.size(), 7, 7], &dev);
+            let a =
+                conv.forward(GeometricTensor::new(x.clone(), ti.clone()).unwrap()).unwrap().tensor;
+            let b = conv.export().forward(x);
+            let err = (a - b).abs().max().into_scalar::<f32>();
+            assert!(err < 1e-6, "{ti} -> {to}: {err:.2e}");
+        }
+    }
+}
+
+#[test]
+fn encoder_is_equivariant_and_its_export_matches() {
+    let dev = device();
+    let enc = EquiResNetEncoderConfig::cpu().init(&dev).unwrap();
+    let group = Group::cyclic(8).unwrap();
+    let x = random([2, 3, 76, 76], &dev);
+    let y = enc.encode(x.clone()).unwrap();
+    assert_eq!(y.dims(), [2, 32 * 8]);
+    let fields = FieldType::regular(group, 32);
+    for g in exact_elements(group) {
+        let gx = transform_image(x.clone(), group, g);
+        let lhs = enc.encode(gx).unwrap().reshape([2, 256, 1, 1]);
+        let rhs = GeometricTensor::new(y.clone().reshape([2, 256, 1, 1]), fields.clone())
+            .unwrap()
+            .transform(g)
+            .unwrap()
+            .tensor;
+        let err = rel_err(lhs, rhs);
+        assert!(err < 1e-5, "{g:?}: {err:.2e}");
+    }
+    let exported = enc.export().forward(x);
+    let err = (exported - y).abs().max().into_scalar::<f32>();
+    assert!(err < 1e-5, "export differs by {err:.2e}");
+}
+
+#[test]
+fn paper_encoder_has_1331056_parameters() {
+    let enc = EquiResNetEncoderConfig::new().init(&device()).unwrap();
+    assert_eq!(enc.num_params(), 1_331_056);
+}
+
+#[test]
+fn gradients_reach_the_basis_weights() {
+    let dev = device().autodiff();
+    let group = Group::cyclic(4).unwrap();
+    let (ti, to) = (FieldType::trivial(group, 1), FieldType::regular(group, 2));
+    let mut conv = R2ConvConfig::new(ti.clone(), to, 3).with_padding(1).init(&dev).unwrap();
+    let x = random([4, 1, 8, 8], &dev);
+    let target = random([4, 8, 8, 8], &dev);
+    let mut optim = AdamWConfig::new().with_weight_decay(0.0).init();
+    let loss_of = |c: &equi_nn::R2Conv| {
+        let y = c.forward(GeometricTensor::new(x.clone(), ti.clone()).unwrap()).unwrap().tensor;
+        (y - target.clone()).powf_scalar(2.0).mean()
+    };
+    let first = loss_of(&conv).into_scalar::<f32>();
+    for _ in 0..20 {
+        let loss = loss_of(&conv);
+        let grads = GradientsParams::from_grads(loss.backward(), &conv);
+        conv = optim.step(0.05, conv, grads);
+    }
+    let last = loss_of(&conv).into_scalar::<f32>();
+    assert!(last < 0.9 * first, "loss {first} -> {last}");
+}
+
+#[test]
+fn bad_input_is_a_clear_error() {
+    let dev = device();
+    let c4 = Group::cyclic(4).unwrap();
+    let conv = R2ConvConfig::new(FieldType::regular(c4, 2), FieldType::regular(c4, 1), 5)
+        .init(&dev)
+        .unwrap();
+    // Wrong channel count.
+    let e =
+        GeometricTensor::new(random([1, 7, 9, 9], &dev), FieldType::regular(c4, 2)).unwrap_err();
+    assert!(e.to_string().contains("has 7 channels"), "{e}");
+    // Wrong field type.
+    let other = FieldType::new(c4, vec![Representation::trivial(c4); 8]).unwrap();
+    let e =
+        conv.forward(GeometricTensor::new(random([1, 8, 9, 9], &dev), other).unwrap()).unwrap_err();
+    assert!(
+        matches!(e, NnError::FieldTypeMismatch { .. }) && e.to_string().contains("R2Conv"),
+        "{e}"
+    );
+    // A kernel larger than the padded input.
+    let e = conv
+        .forward(
+            GeometricTensor::new(random([1, 8, 3, 3], &dev), FieldType::regular(c4, 2)).unwrap(),
+        )
+        .unwrap_err();
+    assert!(
+        e.to_string().contains("input 3x3 with padding 0 is smaller than the dilated kernel (5x5)"),
+        "{e}"
+    );
+    // ReLU on a non-permutation field.
+    let p1 =
+        FieldType::new(c4, vec![Representation::irrep(c4, IrrepId::cyclic(1)).unwrap()]).unwrap();
+    let e = PointwiseNonlinearity::new(p1, Nonlinearity::Relu).unwrap_err();
+    assert!(matches!(e, NnError::NotPointwise { .. }), "{e}");
+    // An input size that does not pool evenly, and a wrong image shape.
+    let e = EquiResNetEncoderConfig::new().with_input_size(80).init(&dev).unwrap_err();
+    assert!(e.to_string().contains("is not a multiple of its pool size"), "{e}");
+    let enc = EquiResNetEncoderConfig::cpu().init(&dev).unwrap();
+    let e = enc.encode(random([1, 3, 64, 64], &dev)).unwrap_err();
+    assert!(e.to_string().contains("expected [batch, 3, 76, 76]"), "{e}");
+    // Mismatched groups.
+    let e = R2ConvConfig::new(
+        FieldType::regular(c4, 1),
+        FieldType::regular(Group::cyclic(8).unwrap(), 1),
+        3,
+    )
+    .init(&dev)
+    .unwrap_err();
+    assert!(e.to_string().contains("input on C4 but output on C8"), "{e}");
+}

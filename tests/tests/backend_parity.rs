@@ -30,3 +30,32 @@ fn conv_relu_matmul_and_gradient_agree_across_backends() {
         assert_close(grad, grad_ref, 1e-3, 1e-4, &format!("{name} vs flex: weight gradient"));
     }
 }
+
+#[test]
+fn equivariant_encoder_features_agree_across_backends() {
+    use burn::module::Module;
+    use equi_nn::encoder::{EquiResNetEncoderConfig, ImageEncoder};
+    let devices = parity_devices();
+    let flex = &devices[0].1;
+    flex.seed(3);
+    let config = EquiResNetEncoderConfig::new()
+        .with_input_size(40)
+        .with_stem_fields(2)
+        .with_stage_fields(vec![2, 4, 4])
+        .with_pools(vec![2, 2, 3])
+        .with_blocks_per_stage(1)
+        .with_out_fields(4);
+    let encoder = config.init(flex).unwrap();
+    let images = pseudo_random(2 * 3 * 40 * 40, 4);
+    let mut features = vec![];
+    for (name, device) in &devices {
+        let enc = encoder.clone().to_device(device);
+        let y = enc.encode(tensor(&images, [2, 3, 40, 40], device)).unwrap();
+        features.push((*name, values(y)));
+    }
+    let (_, reference) = &features[0];
+    assert_eq!(reference.len(), 2 * 4 * 8);
+    for (name, f) in &features[1..] {
+        assert_close(f, reference, 1e-4, 1e-4, &format!("{name} vs flex: encoder features"));
+    }
+}

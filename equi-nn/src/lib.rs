@@ -3,7 +3,8 @@
 //! - [`FieldType`] and [`GeometricTensor`]: feature maps that know how they transform, and the
 //!   group action on them;
 //! - [`R2Conv`]: G-steerable convolution, exportable to a plain burn `Conv2d`;
-//! - pointwise nonlinearities, pooling and group pooling;
+//! - pointwise nonlinearities, InnerBatchNorm, (antialiased) pooling, group pooling and
+//!   restriction to subgroups;
 //! - [`encoder`]: the paper's equivariant ResNet encoder.
 #![warn(missing_docs)]
 
@@ -11,13 +12,17 @@ pub mod encoder;
 pub mod error;
 pub mod field_type;
 pub mod geometric_tensor;
+pub mod normalization;
 pub mod pointwise;
 pub mod pooling;
 pub mod r2conv;
+pub mod restriction;
 
 pub use error::{NnError, Result};
 pub use field_type::{FieldRun, FieldType};
 pub use geometric_tensor::GeometricTensor;
+pub use normalization::InnerBatchNorm;
 pub use pointwise::{Nonlinearity, PointwiseNonlinearity};
-pub use pooling::{GroupPooling, PointwiseMaxPool};
+pub use pooling::{AntialiasedPool, GroupPooling, PointwiseMaxPool};
 pub use r2conv::{R2Conv, R2ConvConfig};
+pub use restriction::RestrictionModule;

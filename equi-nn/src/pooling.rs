@@ -104,3 +104,93 @@ impl PointwiseMaxPool {
         self.kernel_size
     }
 }
+
+/// Antialiased pooling (escnn's `PointwiseAvgPoolAntialiased` / `PointwiseMaxPoolAntialiased`):
+/// an optional `k x k` max pool with stride 1, then a Gaussian blur (sigma, width
+/// `2 round(3 sigma) + 1`, same padding) applied channel by channel with stride `stride`.
+#[derive(Module, Debug)]
+pub struct AntialiasedPool {
+    /// The blur filter `[C, 1, w, w]` (constant).
+    blur: burn::tensor::Tensor<4>,
+    #[module(skip)]
+    field_type: FieldType,
+    max_kernel: Option<usize>,
+    stride: usize,
+}
+
+impl AntialiasedPool {
+    /// Average pooling: blur and subsample.
+    pub fn avg(
+        field_type: FieldType,
+        sigma: f64,
+        stride: usize,
+        device: &burn::tensor::Device,
+    ) -> Result<Self> {
+        Self::build(field_type, sigma, stride, None, device)
+    }
+
+    /// Max pooling: `k x k` max with stride 1, then blur and subsample.
+    pub fn max(
+        field_type: FieldType,
+        kernel: usize,
+        sigma: f64,
+        stride: usize,
+        device: &burn::tensor::Device,
+    ) -> Result<Self> {
+        Self::build(field_type, sigma, stride, Some(kernel), device)
+    }
+
+    fn build(
+        field_type: FieldType,
+        sigma: f64,
+        stride: usize,
+        max_kernel: Option<usize>,
+        device: &burn::tensor::Device,
+    ) -> Result<Self> {
+        let layer = "AntialiasedPool";
+        if !(sigma > 0.0 && sigma.is_finite()) || stride == 0 || max_kernel == Some(0) {
+            return Err(NnError::Config { layer: layer.into(), reason: format!("sigma {sigma}, stride {stride}, kernel {max_kernel:?}: sigma > 0, stride and kernel >= 1") });
+        }
+        field_type.check_pointwise(layer, "pooling")?;
+        let half = (3.0 * sigma).round() as i64;
+        let w = (2 * half + 1) as usize;
+        let g: Vec<f64> =
+            (-half..=half).map(|i| (-(i * i) as f64 / (2.0 * sigma * sigma)).exp()).collect();
+        let total: f64 = g.iter().sum::<f64>().powi(2);
+        let c = field_type.size();
+        let mut data = Vec::with_capacity(c * w * w);
+        for _ in 0..c {
+            for a in &g {
+                for b in &g {
+                    data.push((a * b / total) as f32);
+                }
+            }
+        }
+        let blur = burn::tensor::Tensor::from_data(
+            burn::tensor::TensorData::new(data, [c, 1, w, w]),
+            device,
+        );
+        Ok(Self { blur, field_type, max_kernel, stride })
+    }
+
+    /// `[B, C, H, W] -> [B, C, H', W']`.
+    pub fn forward(&self, x: GeometricTensor) -> Result<GeometricTensor> {
+        check_type("AntialiasedPool", &self.field_type, &x)?;
+        let mut t = x.tensor;
+        if let Some(k) = self.max_kernel {
+            let [_, _, h, w] = t.dims();
+            if h < k || w < k {
+                return Err(NnError::Shape {
+                    layer: "AntialiasedPool".into(),
+                    reason: format!("input {h}x{w} is smaller than the max-pool kernel {k}"),
+                });
+            }
+            t = max_pool2d(t, MaxPoolOptions::new([k, k]).with_stride([1, 1]));
+        }
+        let [c, _, w, _] = self.blur.dims();
+        let opts =
+            burn::tensor::ops::ConvOptions::new([self.stride; 2], [(w - 1) / 2; 2], [1, 1], c);
+        let tensor = burn::tensor::module::conv2d(t, self.blur.clone(), None, opts);
+        Ok(GeometricTensor { tensor, field_type: x.field_type })
+    }
+}

@@ -272,3 +272,50 @@ fn bad_input_is_a_clear_error() {
     .unwrap_err();
     assert!(e.to_string().contains("input on C4 but output on C8"), "{e}");
 }
+
+#[test]
+fn inner_batch_norm_antialiased_pools_and_restriction_are_equivariant() {
+    use equi_nn::{AntialiasedPool, InnerBatchNorm, RestrictionModule};
+    let dev = device();
+    let ad = dev.clone().autodiff();
+    for group in groups() {
+        let els = exact_elements(group);
+        let ft = FieldType::new(
+            group,
+            vec![
+                Representation::trivial(group),
+                Representation::regular(group),
+                Representation::regular(group),
+            ],
+        )
+        .unwrap();
+        // Batch statistics (training on an autodiff device), then running statistics.
+        let bn = InnerBatchNorm::new(ft.clone(), &ad).unwrap().map(&mut RandomiseBias);
+        let x = GeometricTensor::new(random([3, ft.size(), 8, 8], &ad) * 2.0 + 1.0, ft.clone())
+            .unwrap();
+        assert!(equivariance_error(&x, &els, |x| bn.forward(x).unwrap()) < 1e-5);
+        let bn_eval = bn.valid();
+        let xe = GeometricTensor::new(random([2, ft.size(), 8, 8], &dev), ft.clone()).unwrap();
+        assert!(equivariance_error(&xe, &els, |x| bn_eval.forward(x).unwrap()) < 1e-5);
+        let avg = AntialiasedPool::avg(ft.clone(), 0.6, 2, &dev).unwrap();
+        let x9 = GeometricTensor::new(random([2, ft.size(), 9, 9], &dev), ft.clone()).unwrap();
+        assert_eq!(avg.forward(x9.clone()).unwrap().tensor.dims()[2], 5);
+        assert!(equivariance_error(&x9, &els, |x| avg.forward(x).unwrap()) < 1e-5);
+        let max = AntialiasedPool::max(ft.clone(), 2, 0.6, 2, &dev).unwrap();
+        let x10 = GeometricTensor::new(random([2, ft.size(), 10, 10], &dev), ft.clone()).unwrap();
+        assert!(equivariance_error(&x10, &els, |x| max.forward(x).unwrap()) < 1e-5);
+    }
+    // Restriction C8 -> C4: acting with h in C4 on the restricted tensor is acting with its
+    // image in C8 on the original.
+    let c8 = Group::cyclic(8).unwrap();
+    let ft = FieldType::regular(c8, 2);
+    let res = RestrictionModule::new(ft.clone(), 4).unwrap();
+    let x = GeometricTensor::new(random([1, 16, 6, 6], &dev), ft).unwrap();
+    let y = res.forward(x.clone()).unwrap();
+    for h in Group::cyclic(4).unwrap().elements() {
+        let a = y.transform(h).unwrap().tensor;
+        let b = x.transform(c8.embed(4, h)).unwrap().tensor;
+        assert!(rel_err(a, b) < 1e-6);
+    }
+    assert!(RestrictionModule::new(FieldType::regular(c8, 1), 3).is_err());
+}

@@ -1,0 +1,60 @@
+//! InnerBatchNorm (escnn): batch normalisation of permutation fields with one mean, variance
+//! and affine pair per field, the statistics shared over the field's channels (so they are
+//! invariant to the channel permutations `rho(g)`).
+
+use burn::module::Module;
+use burn::nn::{BatchNorm, BatchNormConfig};
+use burn::tensor::{Device, Tensor};
+
+use crate::error::{NnError, Result};
+use crate::field_type::FieldType;
+use crate::geometric_tensor::GeometricTensor;
+
+/// Batch norm per field of a permutation field type.
+#[derive(Module, Debug)]
+pub struct InnerBatchNorm {
+    /// One burn `BatchNorm` per run of equal fields, over `[B, fields, size * H * W]`.
+    pub norms: Vec<BatchNorm>,
+    #[module(skip)]
+    field_type: FieldType,
+}
+
+impl InnerBatchNorm {
+    /// Errors on fields that are not permutation representations.
+    pub fn new(field_type: FieldType, device: &Device) -> Result<Self> {
+        field_type.check_pointwise("InnerBatchNorm", "batch norm")?;
+        let norms =
+            field_type.runs().iter().map(|r| BatchNormConfig::new(r.fields).init(device)).collect();
+        Ok(Self { norms, field_type })
+    }
+
+    /// `[B, C, H, W] -> [B, C, H, W]`; batch statistics on an autodiff device in training,
+    /// running statistics otherwise.
+    pub fn forward(&self, x: GeometricTensor) -> Result<GeometricTensor> {
+        if x.field_type != self.field_type {
+            return Err(NnError::FieldTypeMismatch {
+                layer: "InnerBatchNorm".into(),
+                expected: self.field_type.to_string(),
+                actual: x.field_type.to_string(),
+            });
+        }
+        let [b, _, h, w] = x.tensor.dims();
+        let parts = self
+            .field_type
+            .runs()
+            .iter()
+            .zip(&self.norms)
+            .map(|(run, bn)| {
+                let size = run.rep.size();
+                let t = x.tensor.clone().narrow(1, run.first_channel, run.fields * size);
+                bn.forward(t.reshape([b, run.fields, size * h * w])).reshape([
+                    b,
+                    run.fields * size,
+                    h,
+                    w,
+                ])
+            })
+            .collect();
+        Ok(GeometricTensor { tensor: Tensor::cat(parts, 1), field_type: x.field_type })
+    }
+}

@@ -319,3 +319,26 @@ fn inner_batch_norm_antialiased_pools_and_restriction_are_equivariant() {
     }
     assert!(RestrictionModule::new(FieldType::regular(c8, 1), 3).is_err());
 }
+
+#[test]
+fn cnn_baseline_shapes_and_torchvision_parameter_count() {
+    use equi_nn::encoder::{FeatureRepresentation, ResNetCnnEncoderConfig};
+    let dev = device();
+    let enc = ResNetCnnEncoderConfig::new().init(&dev).unwrap();
+    // torchvision resnet18 without fc: 11,176,512 (GroupNorm has BatchNorm's affine pairs);
+    // SpatialSoftmax 1x1 conv 512 -> 32 (+bias) and Linear 64 -> 64.
+    let trunk = 11_176_512;
+    assert_eq!(enc.num_params(), trunk + 512 * 32 + 32 + 64 * 64 + 64);
+    let x = random([2, 3, 76, 76], &dev);
+    assert_eq!(enc.trunk(x.clone()).dims(), [2, 512, 3, 3]);
+    let y = enc.encode(x).unwrap();
+    assert_eq!(y.dims(), [2, 64]);
+    assert_eq!(enc.output(), FeatureRepresentation::Plain { dim: 64 });
+    // Keypoints are expectations of positions: inside [-1, 1].
+    let small = ResNetCnnEncoderConfig::new().with_width(8).init(&dev).unwrap();
+    let kp = small.spatial_softmax(small.trunk(random([1, 3, 76, 76], &dev)));
+    assert_eq!(kp.dims(), [1, 64]);
+    let m = kp.abs().max().into_scalar::<f32>();
+    assert!(m <= 1.0, "{m}");
+    assert!(small.encode(random([1, 4, 76, 76], &dev)).is_err());
+}

@@ -2,10 +2,12 @@
 //! out, plus the declared representation of the features.
 
 mod equi_resnet;
+mod resnet_cnn;
 
 pub use equi_resnet::{
     EquiResBlock, EquiResNetEncoder, EquiResNetEncoderConfig, ExportedEquiResNet,
 };
+pub use resnet_cnn::{BasicBlock, Downsample, ResNetCnnEncoder, ResNetCnnEncoderConfig};
 
 use burn::tensor::Tensor;
 

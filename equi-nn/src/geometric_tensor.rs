@@ -38,6 +38,18 @@ impl GeometricTensor {
         Ok(Self { tensor, field_type })
     }
 
+    /// Errors unless the tensor has field type `expected` (the input check of every layer).
+    pub fn expect_type(&self, layer: &str, expected: &FieldType) -> Result<()> {
+        if self.field_type != *expected {
+            return Err(NnError::FieldTypeMismatch {
+                layer: layer.into(),
+                expected: expected.to_string(),
+                actual: self.field_type.to_string(),
+            });
+        }
+        Ok(())
+    }
+
     /// `g . self`: fibres transformed by `rho(g)`, pixels moved by `g`.
     pub fn transform(&self, g: GroupElement) -> Result<Self> {
         let group = self.field_type.group();

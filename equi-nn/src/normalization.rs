@@ -6,7 +6,7 @@ use burn::module::Module;
 use burn::nn::{BatchNorm, BatchNormConfig};
 use burn::tensor::{Device, Tensor};
 
-use crate::error::{NnError, Result};
+use crate::error::Result;
 use crate::field_type::FieldType;
 use crate::geometric_tensor::GeometricTensor;
 
@@ -31,13 +31,7 @@ impl InnerBatchNorm {
     /// `[B, C, H, W] -> [B, C, H, W]`; batch statistics on an autodiff device in training,
     /// running statistics otherwise.
     pub fn forward(&self, x: GeometricTensor) -> Result<GeometricTensor> {
-        if x.field_type != self.field_type {
-            return Err(NnError::FieldTypeMismatch {
-                layer: "InnerBatchNorm".into(),
-                expected: self.field_type.to_string(),
-                actual: x.field_type.to_string(),
-            });
-        }
+        x.expect_type("InnerBatchNorm", &self.field_type)?;
         let [b, _, h, w] = x.tensor.dims();
         let parts = self
             .field_type

@@ -4,7 +4,7 @@
 use burn::module::Module;
 use burn::tensor::activation::{elu, relu};
 
-use crate::error::{NnError, Result};
+use crate::error::Result;
 use crate::field_type::FieldType;
 use crate::geometric_tensor::GeometricTensor;
 
@@ -35,13 +35,7 @@ impl PointwiseNonlinearity {
 
     /// `[B, C, H, W] -> [B, C, H, W]`.
     pub fn forward(&self, x: GeometricTensor) -> Result<GeometricTensor> {
-        if x.field_type != self.field_type {
-            return Err(NnError::FieldTypeMismatch {
-                layer: format!("{:?}", self.kind),
-                expected: self.field_type.to_string(),
-                actual: x.field_type.to_string(),
-            });
-        }
+        x.expect_type(&format!("{:?}", self.kind), &self.field_type)?;
         let tensor = match self.kind {
             Nonlinearity::Relu => relu(x.tensor),
             Nonlinearity::Elu(alpha) => elu(x.tensor, alpha),

@@ -9,17 +9,6 @@ use crate::error::{NnError, Result};
 use crate::field_type::FieldType;
 use crate::geometric_tensor::GeometricTensor;
 
-fn check_type(layer: &str, expected: &FieldType, x: &GeometricTensor) -> Result<()> {
-    if x.field_type != *expected {
-        return Err(NnError::FieldTypeMismatch {
-            layer: layer.into(),
-            expected: expected.to_string(),
-            actual: x.field_type.to_string(),
-        });
-    }
-    Ok(())
-}
-
 /// Spatial max pooling `k x k`, stride k, on permutation fields (escnn's `PointwiseMaxPool`).
 ///
 /// Exactly equivariant to quarter turns and flips when the input size is a multiple of k,
@@ -46,7 +35,7 @@ impl PointwiseMaxPool {
     pub fn forward(&self, x: GeometricTensor) -> Result<GeometricTensor> {
         let k = self.kernel_size;
         let layer = format!("PointwiseMaxPool(k{k})");
-        check_type(&layer, &self.field_type, &x)?;
+        x.expect_type(&layer, &self.field_type)?;
         let [_, _, h, w] = x.tensor.dims();
         if !h.is_multiple_of(k) || !w.is_multiple_of(k) || h == 0 || w == 0 {
             return Err(NnError::Shape {
@@ -83,7 +72,7 @@ impl GroupPooling {
 
     /// `[B, C, H, W] -> [B, fields, H, W]`.
     pub fn forward(&self, x: GeometricTensor) -> Result<GeometricTensor> {
-        check_type("GroupPooling", &self.field_type, &x)?;
+        x.expect_type("GroupPooling", &self.field_type)?;
         let [b, _, h, w] = x.tensor.dims();
         let mut parts = vec![];
         for run in self.field_type.runs() {
@@ -175,7 +164,7 @@ impl AntialiasedPool {
 
     /// `[B, C, H, W] -> [B, C, H', W']`.
     pub fn forward(&self, x: GeometricTensor) -> Result<GeometricTensor> {
-        check_type("AntialiasedPool", &self.field_type, &x)?;
+        x.expect_type("AntialiasedPool", &self.field_type)?;
         let mut t = x.tensor;
         if let Some(k) = self.max_kernel {
             let [_, _, h, w] = t.dims();

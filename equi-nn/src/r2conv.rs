@@ -294,13 +294,7 @@ impl R2Conv {
     /// Checks the input's field type and that the output is at least 1x1.
     fn check(&self, x: &GeometricTensor) -> Result<()> {
         let l = &self.layout;
-        if x.field_type != l.in_type {
-            return Err(NnError::FieldTypeMismatch {
-                layer: l.name.clone(),
-                expected: l.in_type.to_string(),
-                actual: x.field_type.to_string(),
-            });
-        }
+        x.expect_type(&l.name, &l.in_type)?;
         let [_, _, h, w] = x.tensor.dims();
         let span = l.dilation * (l.kernel_size - 1) + 1;
         if h + 2 * l.padding < span || w + 2 * l.padding < span {

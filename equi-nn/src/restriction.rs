@@ -3,7 +3,7 @@
 
 use burn::module::Module;
 
-use crate::error::{NnError, Result};
+use crate::error::Result;
 use crate::field_type::FieldType;
 use crate::geometric_tensor::GeometricTensor;
 
@@ -30,13 +30,7 @@ impl RestrictionModule {
 
     /// The identity on the tensor, with the restricted field type.
     pub fn forward(&self, x: GeometricTensor) -> Result<GeometricTensor> {
-        if x.field_type != self.in_type {
-            return Err(NnError::FieldTypeMismatch {
-                layer: "RestrictionModule".into(),
-                expected: self.in_type.to_string(),
-                actual: x.field_type.to_string(),
-            });
-        }
+        x.expect_type("RestrictionModule", &self.in_type)?;
         Ok(GeometricTensor { tensor: x.tensor, field_type: self.out_type.clone() })
     }
 }

@@ -1,2 +1,13 @@
-//! diffusion: DDPM/DDIM schedulers, the conditional 1-D U-Net of Diffusion Policy and the
-//! DiffusionPolicy trainer. Nothing is built here yet: it arrives with the diffusion issue.
+//! diffusion: the diffusion head of the policy on burn.
+//!
+//! - [`scheduler`]: DDPM and DDIM with diffusers' numerics (betas, alphas_cumprod, add_noise,
+//!   step), checked against vectors produced by diffusers.
+//!
+//! The conditional 1-D U-Net, normalizers, EMA, the DiffusionPolicy and its trainer are not
+//! built yet.
+#![warn(missing_docs)]
+
+pub mod error;
+pub mod scheduler;
+
+pub use error::{DiffusionError, Result};

@@ -5,12 +5,14 @@
 //! - [`R2Conv`]: G-steerable convolution, exportable to a plain burn `Conv2d`;
 //! - pointwise nonlinearities, InnerBatchNorm, (antialiased) pooling, group pooling and
 //!   restriction to subgroups;
-//! - [`encoder`]: the paper's equivariant ResNet encoder.
+//! - [`encoder`]: the paper's equivariant ResNet encoder and the CNN baseline;
+//! - [`FrameAveraging`]: C_N-equivariance (or invariance) for any image encoder.
 #![warn(missing_docs)]
 
 pub mod encoder;
 pub mod error;
 pub mod field_type;
+pub mod frame_averaging;
 pub mod geometric_tensor;
 pub mod normalization;
 pub mod pointwise;
@@ -20,6 +22,7 @@ pub mod restriction;
 
 pub use error::{NnError, Result};
 pub use field_type::{FieldRun, FieldType};
+pub use frame_averaging::{FrameAveraging, FrameAveragingMode};
 pub use geometric_tensor::GeometricTensor;
 pub use normalization::InnerBatchNorm;
 pub use pointwise::{Nonlinearity, PointwiseNonlinearity};

@@ -1,0 +1,164 @@
+//! Frame Averaging makes non-equivariant modules (a random MLP on pixels, a random ResNet
+//! trunk) C_N-equivariant: exact for quarter turns, approximate at 45 degrees; the unwrapped
+//! modules fail the same test.
+
+use burn::module::Module;
+use burn::nn::{Linear, LinearConfig};
+use burn::tensor::{Device, Distribution, Tensor, TensorData};
+use equi_core::{Group, GroupElement};
+use equi_nn::encoder::{
+    FeatureRepresentation, ImageEncoder, ResNetCnnEncoder, ResNetCnnEncoderConfig,
+};
+use equi_nn::geometric_tensor::{apply_fibre, transform_image};
+use equi_nn::{FieldType, FrameAveraging, FrameAveragingMode, Result};
+
+/// A random MLP on flattened pixels: nothing equivariant about it.
+#[derive(Module, Debug)]
+struct PixelMlp {
+    l1: Linear,
+    l2: Linear,
+    out: usize,
+}
+
+impl PixelMlp {
+    fn new(pixels: usize, out: usize, dev: &Device) -> Self {
+        Self {
+            l1: LinearConfig::new(pixels, 64).init(dev),
+            l2: LinearConfig::new(64, out).init(dev),
+            out,
+        }
+    }
+}
+
+impl ImageEncoder for PixelMlp {
+    fn encode(&self, images: Tensor<4>) -> Result<Tensor<2>> {
+        let b = images.dims()[0];
+        let flat = images.reshape([b as i64, -1]);
+        Ok(self.l2.forward(burn::tensor::activation::relu(self.l1.forward(flat))))
+    }
+    fn output(&self) -> FeatureRepresentation {
+        FeatureRepresentation::Plain { dim: self.out }
+    }
+}
+
+fn dev() -> Device {
+    Device::flex()
+}
+
+fn rel(a: Tensor<2>, b: Tensor<2>) -> f32 {
+    let scale = b.clone().abs().max().into_scalar::<f32>();
+    (a - b).abs().max().into_scalar::<f32>() / scale.max(1e-12)
+}
+
+/// `rho(g)` on `[B, fields * N]` regular features.
+fn act_regular(y: Tensor<2>, n: usize, g: GroupElement) -> Tensor<2> {
+    let [b, d] = y.dims();
+    let ft = FieldType::regular(Group::cyclic(n).unwrap(), d / n);
+    apply_fibre(y.reshape([b, d, 1, 1]), &ft, g).reshape([b, d])
+}
+
+/// Max relative equivariance error of `enc` under the quarter turns of C_n (regular output) or
+/// its invariance (plain output).
+fn quarter_turn_error<E: ImageEncoder>(enc: &E, n: usize, x: &Tensor<4>) -> f32 {
+    let group = Group::cyclic(n).unwrap();
+    let y = enc.encode(x.clone()).unwrap();
+    (0..n)
+        .filter(|k| (4 * k) % n == 0)
+        .map(|k| {
+            let g = GroupElement::rotation(k);
+            let lhs = enc.encode(transform_image(x.clone(), group, g)).unwrap();
+            let rhs = match enc.output() {
+                FeatureRepresentation::Regular { group_order, .. } => {
+                    act_regular(y.clone(), group_order, g)
+                }
+                FeatureRepresentation::Plain { .. } => y.clone(),
+            };
+            rel(lhs, rhs)
+        })
+        .fold(0.0, f32::max)
+}
+
+#[test]
+fn frame_averaging_makes_an_mlp_and_a_resnet_equivariant() {
+    let d = dev();
+    let x = Tensor::<4>::random([2, 3, 32, 32], Distribution::Normal(0.0, 1.0), &d);
+    for n in [4, 8] {
+        let mlp = PixelMlp::new(3 * 32 * 32, 16, &d);
+        // Negative control: the MLP itself is neither invariant nor equivariant.
+        let fake = FrameAveraging::new(mlp.clone(), n, FrameAveragingMode::Regular).unwrap();
+        let raw = fake.inner.encode(x.clone()).unwrap();
+        let moved = fake
+            .inner
+            .encode(transform_image(
+                x.clone(),
+                Group::cyclic(n).unwrap(),
+                GroupElement::rotation(n / 4),
+            ))
+            .unwrap();
+        assert!(
+            rel(moved.clone(), act_regular(raw.clone(), n, GroupElement::rotation(n / 4))) > 0.1
+        );
+        assert!(rel(moved, raw) > 0.1);
+        for mode in [
+            FrameAveragingMode::Invariant,
+            FrameAveragingMode::Regular,
+            FrameAveragingMode::Stacked,
+        ] {
+            let fa = FrameAveraging::new(mlp.clone(), n, mode).unwrap();
+            let err = quarter_turn_error(&fa, n, &x);
+            assert!(err < 1e-5, "MLP C{n} {mode:?}: {err:.2e}");
+        }
+    }
+    let resnet: ResNetCnnEncoder =
+        ResNetCnnEncoderConfig::new().with_width(8).with_features(16).init(&d).unwrap();
+    let fa = FrameAveraging::new(resnet, 8, FrameAveragingMode::Regular).unwrap();
+    assert_eq!(fa.output(), FeatureRepresentation::Regular { group_order: 8, fields: 2 });
+    let err = quarter_turn_error(&fa, 8, &x);
+    assert!(err < 1e-5, "ResNet C8 regular: {err:.2e}");
+    let inv = FrameAveraging::new(fa.inner.clone(), 4, FrameAveragingMode::Invariant).unwrap();
+    assert!(quarter_turn_error(&inv, 4, &x) < 1e-5);
+    assert!(FrameAveraging::new(PixelMlp::new(12, 6, &d), 4, FrameAveragingMode::Regular).is_err());
+}
+
+/// A smooth image: wide Gaussian bumps, evaluated at `a^-1 x`.
+fn smooth(size: usize, a: nalgebra::Matrix2<f64>, d: &Device) -> Tensor<4> {
+    let c = (size as f64 - 1.0) / 2.0;
+    let inv = a.try_inverse().unwrap();
+    let mut v = vec![];
+    for ch in 0..3 {
+        for row in 0..size {
+            for col in 0..size {
+                let p = inv * nalgebra::Vector2::new(col as f64 - c, c - row as f64);
+                let val: f64 = (0..4)
+                    .map(|i| {
+                        let t = (ch * 4 + i) as f64;
+                        let (bx, by) = (0.3 * c * (1.3 * t).sin(), 0.3 * c * (2.1 * t).cos());
+                        (0.7 * t).cos()
+                            * (-((p.x - bx).powi(2) + (p.y - by).powi(2)) / (2.0 * 16.0)).exp()
+                    })
+                    .sum();
+                v.push(val as f32);
+            }
+        }
+    }
+    Tensor::from_data(TensorData::new(v, [1, 3, size, size]), d)
+}
+
+#[test]
+fn frame_averaging_at_45_degrees_is_within_2_percent() {
+    let d = dev();
+    let c8 = Group::cyclic(8).unwrap();
+    let mlp = PixelMlp::new(3 * 33 * 33, 16, &d);
+    let fa = FrameAveraging::new(mlp, 8, FrameAveragingMode::Regular).unwrap();
+    let y = fa.encode(smooth(33, nalgebra::Matrix2::identity(), &d)).unwrap();
+    for k in [1, 3] {
+        let g = GroupElement::rotation(k);
+        let lhs = fa.encode(smooth(33, c8.action_matrix(g), &d)).unwrap();
+        let rhs = act_regular(y.clone(), 8, g);
+        let err = ((lhs - rhs.clone()).powf_scalar(2.0).sum().into_scalar::<f32>()
+            / rhs.powf_scalar(2.0).sum().into_scalar::<f32>())
+        .sqrt();
+        println!("FA at {} degrees: {:.3}%", 45 * k, 100.0 * err);
+        assert!(err < 0.02, "{:.3}%", 100.0 * err);
+    }
+}

@@ -43,7 +43,7 @@ impl<M: ImageEncoder> FrameAveraging<M> {
     pub fn new(inner: M, group_order: usize, mode: FrameAveragingMode) -> Result<Self> {
         Group::cyclic(group_order)?;
         let dim = inner.output().dim();
-        if mode == FrameAveragingMode::Regular && dim % group_order != 0 {
+        if mode == FrameAveragingMode::Regular && !dim.is_multiple_of(group_order) {
             return Err(NnError::Config {
                 layer: "FrameAveraging".into(),
                 reason: format!("regular mode needs features divisible by N = {group_order}, the module gives {dim}"),

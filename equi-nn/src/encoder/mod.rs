@@ -1,9 +1,11 @@
 //! Image encoders for the policy, behind one interface: an image batch in, a feature vector
 //! out, plus the declared representation of the features.
 
+mod attention_pool;
 mod equi_resnet;
 mod resnet_cnn;
 
+pub use attention_pool::{AttentionPool2d, AttentionPool2dConfig};
 pub use equi_resnet::{
     EquiResBlock, EquiResNetEncoder, EquiResNetEncoderConfig, ExportedEquiResNet,
 };

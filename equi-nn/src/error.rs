@@ -38,6 +38,14 @@ pub enum NnError {
         /// The operation.
         op: String,
     },
+    /// A weight file that cannot be loaded into a module.
+    #[error("loading {file}: {reason}")]
+    Load {
+        /// The file.
+        file: String,
+        /// What went wrong (missing, unexpected or mis-shaped keys, unreadable file).
+        reason: String,
+    },
     /// An invalid layer or encoder configuration.
     #[error("invalid configuration of {layer}: {reason}")]
     Config {

@@ -3,13 +3,15 @@
 
 mod attention_pool;
 mod equi_resnet;
+mod resnet;
 mod resnet_cnn;
 
 pub use attention_pool::{AttentionPool2d, AttentionPool2dConfig};
 pub use equi_resnet::{
     EquiResBlock, EquiResNetEncoder, EquiResNetEncoderConfig, ExportedEquiResNet,
 };
-pub use resnet_cnn::{BasicBlock, Downsample, ResNetCnnEncoder, ResNetCnnEncoderConfig};
+pub use resnet::{BasicBlock, Downsample, Norm, NormKind, ResNet, ResNetConfig};
+pub use resnet_cnn::{ResNetCnnEncoder, ResNetCnnEncoderConfig};
 
 use burn::tensor::Tensor;
 

@@ -1,17 +1,16 @@
-//! The Diffusion Policy / robomimic CNN baseline: a ResNet-18 trunk (torchvision layout and
-//! parameter names) with every BatchNorm replaced by GroupNorm(C/16 groups), SpatialSoftmax
-//! (a 1x1 conv to 32 keypoints, softmax over pixels, expected x/y in [-1, 1]) and a Linear to
-//! 64 features per image. For 76x76 the trunk gives 512x3x3.
+//! The Diffusion Policy / robomimic CNN baseline: a ResNet-18 trunk (torchvision layout) with
+//! every BatchNorm replaced by GroupNorm(C/16 groups), SpatialSoftmax (a 1x1 conv to 32
+//! keypoints, softmax over pixels, expected x/y in [-1, 1]) and a Linear to 64 features per
+//! image. For 76x76 the trunk gives 512x3x3.
 
 use burn::config::Config;
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
-use burn::nn::{GroupNorm, GroupNormConfig, Linear, LinearConfig, PaddingConfig2d};
-use burn::tensor::activation::{relu, softmax};
-use burn::tensor::module::max_pool2d;
-use burn::tensor::ops::MaxPoolOptions;
+use burn::nn::{Linear, LinearConfig};
+use burn::tensor::activation::softmax;
 use burn::tensor::{Device, Tensor, TensorData};
 
+use super::resnet::{NormKind, ResNet, ResNetConfig};
 use super::{FeatureRepresentation, ImageEncoder};
 use crate::error::NnError;
 
@@ -25,8 +24,8 @@ pub struct ResNetCnnEncoderConfig {
     #[config(default = 64)]
     pub width: usize,
     /// BasicBlocks per stage.
-    #[config(default = "vec![2, 2, 2, 2]")]
-    pub blocks: Vec<usize>,
+    #[config(default = "[2, 2, 2, 2]")]
+    pub blocks: [usize; 4],
     /// SpatialSoftmax keypoints.
     #[config(default = 32)]
     pub keypoints: usize,
@@ -35,76 +34,11 @@ pub struct ResNetCnnEncoderConfig {
     pub features: usize,
 }
 
-fn conv(cin: usize, cout: usize, k: usize, stride: usize, pad: usize, device: &Device) -> Conv2d {
-    Conv2dConfig::new([cin, cout], [k, k])
-        .with_stride([stride, stride])
-        .with_padding(PaddingConfig2d::Explicit(pad, pad, pad, pad))
-        .with_bias(false)
-        .init(device)
-}
-
-fn norm(c: usize, device: &Device) -> GroupNorm {
-    GroupNormConfig::new((c / 16).max(1), c).init(device)
-}
-
-/// torchvision's BasicBlock with GroupNorm.
-#[derive(Module, Debug)]
-pub struct BasicBlock {
-    /// 3x3, stride s.
-    pub conv1: Conv2d,
-    /// Norm after conv1.
-    pub bn1: GroupNorm,
-    /// 3x3.
-    pub conv2: Conv2d,
-    /// Norm after conv2.
-    pub bn2: GroupNorm,
-    /// 1x1 projection and norm when the shape changes.
-    pub downsample: Option<Downsample>,
-}
-
-/// The projection shortcut of a BasicBlock.
-#[derive(Module, Debug)]
-pub struct Downsample {
-    /// 1x1, stride s.
-    pub conv: Conv2d,
-    /// Norm.
-    pub bn: GroupNorm,
-}
-
-impl BasicBlock {
-    fn new(cin: usize, cout: usize, stride: usize, device: &Device) -> Self {
-        let downsample = (stride != 1 || cin != cout).then(|| Downsample {
-            conv: conv(cin, cout, 1, stride, 0, device),
-            bn: norm(cout, device),
-        });
-        Self {
-            conv1: conv(cin, cout, 3, stride, 1, device),
-            bn1: norm(cout, device),
-            conv2: conv(cout, cout, 3, 1, 1, device),
-            bn2: norm(cout, device),
-            downsample,
-        }
-    }
-
-    fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        let shortcut = match &self.downsample {
-            Some(d) => d.bn.forward(d.conv.forward(x.clone())),
-            None => x.clone(),
-        };
-        let h = relu(self.bn1.forward(self.conv1.forward(x)));
-        relu(self.bn2.forward(self.conv2.forward(h)) + shortcut)
-    }
-}
-
 /// ResNet trunk + SpatialSoftmax + Linear (see the module docs).
 #[derive(Module, Debug)]
 pub struct ResNetCnnEncoder {
-    /// 7x7 stride-2 stem.
-    pub conv1: Conv2d,
-    /// Stem norm.
-    pub bn1: GroupNorm,
-    /// The four stages (`layer1` .. `layer4` in torchvision).
-    pub layers: Vec<Vec<BasicBlock>>,
+    /// The GroupNorm ResNet trunk (no fc).
+    pub resnet: ResNet,
     /// SpatialSoftmax's 1x1 conv to the keypoint maps.
     pub keypoint_conv: Conv2d,
     /// Keypoints (x, y) -> features.
@@ -116,36 +50,25 @@ pub struct ResNetCnnEncoder {
 impl ResNetCnnEncoderConfig {
     /// Builds the encoder.
     pub fn init(&self, device: &Device) -> crate::Result<ResNetCnnEncoder> {
-        if self.width == 0 || self.keypoints == 0 || self.features == 0 || self.blocks.is_empty() {
+        if self.keypoints == 0 || self.features == 0 {
             return Err(NnError::Config {
                 layer: "ResNetCnnEncoder".into(),
                 reason: format!(
-                    "width {}, keypoints {}, features {}, {} stages: all must be >= 1",
-                    self.width,
-                    self.keypoints,
-                    self.features,
-                    self.blocks.len()
+                    "keypoints {}, features {}: both must be >= 1",
+                    self.keypoints, self.features
                 ),
             });
         }
-        let mut layers = vec![];
-        let mut c = self.width;
-        for (i, &n) in self.blocks.iter().enumerate() {
-            let cout = self.width << i;
-            let stride = if i == 0 { 1 } else { 2 };
-            let stage = (0..n.max(1))
-                .map(|j| {
-                    let b = BasicBlock::new(c, cout, if j == 0 { stride } else { 1 }, device);
-                    c = cout;
-                    b
-                })
-                .collect();
-            layers.push(stage);
-        }
+        let resnet = ResNetConfig::new()
+            .with_in_channels(self.in_channels)
+            .with_width(self.width)
+            .with_blocks(self.blocks)
+            .with_norm(NormKind::Group)
+            .with_num_classes(None)
+            .init(device)?;
+        let c = self.width << 3;
         Ok(ResNetCnnEncoder {
-            conv1: conv(self.in_channels, self.width, 7, 2, 3, device),
-            bn1: norm(self.width, device),
-            layers,
+            resnet,
             keypoint_conv: Conv2dConfig::new([c, self.keypoints], [1, 1]).init(device),
             linear: LinearConfig::new(2 * self.keypoints, self.features).init(device),
             in_channels: self.in_channels,
@@ -155,17 +78,9 @@ impl ResNetCnnEncoderConfig {
 }
 
 impl ResNetCnnEncoder {
-    /// The trunk: `[B, C, H, W] -> [B, 8 width, H/32, W/32]` (512x3x3 for 76x76).
+    /// The trunk: `[B, C, H, W] -> [B, 8 width, H/32, W/32]`.
     pub fn trunk(&self, x: Tensor<4>) -> Tensor<4> {
-        let x = relu(self.bn1.forward(self.conv1.forward(x)));
-        let mut x =
-            max_pool2d(x, MaxPoolOptions::new([3, 3]).with_stride([2, 2]).with_padding([1, 1]));
-        for stage in &self.layers {
-            for block in stage {
-                x = block.forward(x);
-            }
-        }
-        x
+        self.resnet.trunk(x)
     }
 
     /// SpatialSoftmax: `[B, C, H, W] -> [B, 2 K]`, expected (x, y) of each keypoint map, x and

@@ -45,7 +45,7 @@ impl AttentionPool2dConfig {
     /// Builds the layer.
     pub fn init(&self, device: &Device) -> crate::Result<AttentionPool2d> {
         let c = self.embed_dim;
-        if self.num_heads == 0 || c % self.num_heads != 0 || self.spatial_dim == 0 {
+        if self.num_heads == 0 || !c.is_multiple_of(self.num_heads) || self.spatial_dim == 0 {
             return Err(NnError::Config {
                 layer: "AttentionPool2d".into(),
                 reason: format!(

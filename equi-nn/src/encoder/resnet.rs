@@ -266,7 +266,7 @@ impl ResNet {
             .filter(|k| {
                 !k.ends_with("num_batches_tracked")
                     && !(group && norm_key(k))
-                    && !(self.fc.is_none() && k.starts_with("fc."))
+                    && (self.fc.is_some() || !k.starts_with("fc."))
             })
             .collect();
         if !unexpected.is_empty() {

@@ -259,16 +259,14 @@ impl ResNet {
         if !missing.is_empty() {
             return Err(fail(format!("missing keys: {}", missing.join(", "))));
         }
-        let unexpected: Vec<&str> = result
-            .unused
-            .iter()
-            .map(String::as_str)
-            .filter(|k| {
-                !k.ends_with("num_batches_tracked")
-                    && !(group && norm_key(k))
-                    && (self.fc.is_some() || !k.starts_with("fc."))
-            })
-            .collect();
+        // Keys a torchvision file has that this module does not read on purpose.
+        let ignorable = |k: &str| {
+            k.ends_with("num_batches_tracked")
+                || (group && norm_key(k))
+                || (self.fc.is_none() && k.starts_with("fc."))
+        };
+        let unexpected: Vec<&str> =
+            result.unused.iter().map(String::as_str).filter(|k| !ignorable(k)).collect();
         if !unexpected.is_empty() {
             return Err(fail(format!("unexpected keys: {}", unexpected.join(", "))));
         }

@@ -162,3 +162,48 @@ fn frame_averaging_at_45_degrees_is_within_2_percent() {
         assert!(err < 0.02, "{:.3}%", 100.0 * err);
     }
 }
+
+#[test]
+fn pretrained_fa_encoder_is_equivariant_and_loads_torchvision_weights() {
+    use equi_nn::encoder::{PretrainedFaEncoderConfig, TrunkPooling};
+    let d = dev();
+    let c8 = Group::cyclic(8).unwrap();
+    let x = Tensor::<4>::random([2, 3, 84, 84], Distribution::Default, &d);
+    for pooling in [TrunkPooling::Attention, TrunkPooling::SpatialSoftmax] {
+        let enc = PretrainedFaEncoderConfig::new()
+            .with_width(8)
+            .with_blocks([1, 1, 1, 1])
+            .with_features(16)
+            .with_pooling(pooling)
+            .init(&d)
+            .unwrap();
+        assert_eq!(enc.output(), FeatureRepresentation::Regular { group_order: 8, fields: 2 });
+        let y = enc.encode(x.clone()).unwrap();
+        assert_eq!(y.dims(), [2, 16]);
+        for k in [2, 4, 6] {
+            let g = GroupElement::rotation(k);
+            let lhs = enc.encode(transform_image(x.clone(), c8, g)).unwrap();
+            let err = rel(lhs, act_regular(y.clone(), 8, g));
+            assert!(err < 1e-5, "{pooling:?} r^{k}: {err:.2e}");
+        }
+    }
+    // torchvision weights go into the GroupNorm trunk (the fixture is width 8, [1, 1, 1, 1]).
+    let path = format!("{}/tests/reference/resnet_fixture.pth", env!("CARGO_MANIFEST_DIR"));
+    let enc = PretrainedFaEncoderConfig::new()
+        .with_width(8)
+        .with_blocks([1, 1, 1, 1])
+        .with_features(16)
+        .init(&d)
+        .unwrap();
+    let before = enc.fa.inner.resnet.conv1.weight.val();
+    let enc = enc.load_torchvision(&path).unwrap();
+    let after = enc.fa.inner.resnet.conv1.weight.val();
+    assert!((before - after).abs().max().into_scalar::<f32>() > 1e-3);
+    // Random crops move with each call and stay inside the image.
+    let mut train = enc;
+    train.random_crop = true;
+    let a = train.crop(x.clone());
+    assert_eq!(a.dims(), [2, 3, 76, 76]);
+    let e = train.encode(Tensor::zeros([1, 3, 76, 76], &d)).unwrap_err();
+    assert!(e.to_string().contains("expected [batch, 3, 84, 84]"), "{e}");
+}

@@ -59,3 +59,29 @@ fn equivariant_encoder_features_agree_across_backends() {
         assert_close(f, reference, 1e-4, 1e-4, &format!("{name} vs flex: encoder features"));
     }
 }
+
+#[test]
+fn frame_averaged_resnet_encoder_agrees_across_backends() {
+    use burn::module::Module;
+    use equi_nn::encoder::{ImageEncoder, PretrainedFaEncoderConfig};
+    let devices = parity_devices();
+    let flex = &devices[0].1;
+    flex.seed(5);
+    let encoder = PretrainedFaEncoderConfig::new()
+        .with_width(4)
+        .with_blocks([1, 1, 1, 1])
+        .with_features(16)
+        .init(flex)
+        .unwrap();
+    let images: Vec<f32> = pseudo_random(3 * 84 * 84, 6).iter().map(|v| 0.5 + 0.5 * v).collect();
+    let mut features = vec![];
+    for (name, device) in &devices {
+        let enc = encoder.clone().to_device(device);
+        features
+            .push((*name, values(enc.encode(tensor(&images, [1, 3, 84, 84], device)).unwrap())));
+    }
+    let (_, reference) = &features[0];
+    for (name, f) in &features[1..] {
+        assert_close(f, reference, 1e-4, 1e-4, &format!("{name} vs flex: FA encoder features"));
+    }
+}

@@ -3,15 +3,21 @@
 
 mod attention_pool;
 mod equi_resnet;
+mod pretrained_fa;
 mod resnet;
 mod resnet_cnn;
+mod spatial_softmax;
 
 pub use attention_pool::{AttentionPool2d, AttentionPool2dConfig};
 pub use equi_resnet::{
     EquiResBlock, EquiResNetEncoder, EquiResNetEncoderConfig, ExportedEquiResNet,
 };
+pub use pretrained_fa::{
+    PretrainedFaEncoder, PretrainedFaEncoderConfig, PretrainedTrunk, TrunkPooling,
+};
 pub use resnet::{BasicBlock, Downsample, Norm, NormKind, ResNet, ResNetConfig};
 pub use resnet_cnn::{ResNetCnnEncoder, ResNetCnnEncoderConfig};
+pub use spatial_softmax::SpatialSoftmax;
 
 use burn::tensor::Tensor;
 

@@ -213,6 +213,13 @@ impl ResNet {
         x
     }
 
+    /// The side of the trunk's output map for a square input of `size` (76 -> 3).
+    pub fn trunk_size(size: usize) -> usize {
+        let down = |s: usize, k: usize, stride: usize, pad: usize| (s + 2 * pad - k) / stride + 1;
+        let s = down(down(size, 7, 2, 3), 3, 2, 1);
+        (0..3).fold(s, |s, _| down(s, 3, 2, 1))
+    }
+
     /// Logits: trunk, global average pooling, `fc`. Errors if built without `fc`.
     pub fn forward(&self, x: Tensor<4>) -> crate::Result<Tensor<2>> {
         let fc = self.fc.as_ref().ok_or_else(|| NnError::Config {

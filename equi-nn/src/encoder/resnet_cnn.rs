@@ -5,12 +5,11 @@
 
 use burn::config::Config;
 use burn::module::Module;
-use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{Linear, LinearConfig};
-use burn::tensor::activation::softmax;
-use burn::tensor::{Device, Tensor, TensorData};
+use burn::tensor::{Device, Tensor};
 
 use super::resnet::{NormKind, ResNet, ResNetConfig};
+use super::spatial_softmax::SpatialSoftmax;
 use super::{FeatureRepresentation, ImageEncoder};
 use crate::error::NnError;
 
@@ -39,8 +38,8 @@ pub struct ResNetCnnEncoderConfig {
 pub struct ResNetCnnEncoder {
     /// The GroupNorm ResNet trunk (no fc).
     pub resnet: ResNet,
-    /// SpatialSoftmax's 1x1 conv to the keypoint maps.
-    pub keypoint_conv: Conv2d,
+    /// SpatialSoftmax keypoints.
+    pub spatial_softmax: SpatialSoftmax,
     /// Keypoints (x, y) -> features.
     pub linear: Linear,
     in_channels: usize,
@@ -69,7 +68,7 @@ impl ResNetCnnEncoderConfig {
         let c = self.width << 3;
         Ok(ResNetCnnEncoder {
             resnet,
-            keypoint_conv: Conv2dConfig::new([c, self.keypoints], [1, 1]).init(device),
+            spatial_softmax: SpatialSoftmax::new(c, self.keypoints, device),
             linear: LinearConfig::new(2 * self.keypoints, self.features).init(device),
             in_channels: self.in_channels,
             features: self.features,
@@ -83,22 +82,9 @@ impl ResNetCnnEncoder {
         self.resnet.trunk(x)
     }
 
-    /// SpatialSoftmax: `[B, C, H, W] -> [B, 2 K]`, expected (x, y) of each keypoint map, x and
-    /// y in [-1, 1] along the columns and rows (robomimic's layout: x0, y0, x1, y1, ...).
+    /// SpatialSoftmax keypoints of a trunk map: `[B, C, H, W] -> [B, 2 K]`.
     pub fn spatial_softmax(&self, x: Tensor<4>) -> Tensor<2> {
-        let maps = self.keypoint_conv.forward(x);
-        let [b, k, h, w] = maps.dims();
-        let att = softmax(maps.reshape([b, k, h * w]), 2);
-        let lin = |n: usize| {
-            (0..n).map(move |i| if n == 1 { 0.0 } else { -1.0 + 2.0 * i as f32 / (n - 1) as f32 })
-        };
-        let px: Vec<f32> = (0..h).flat_map(|_| lin(w)).collect();
-        let py: Vec<f32> = lin(h).flat_map(|y| std::iter::repeat_n(y, w)).collect();
-        let pos =
-            Tensor::<2>::from_data(TensorData::new([px, py].concat(), [2, h * w]), &att.device());
-        // [B, K, HW] x [HW, 2] -> [B, K, 2].
-        let xy = att.matmul(pos.transpose().unsqueeze_dim::<3>(0));
-        xy.reshape([b, 2 * k])
+        self.spatial_softmax.forward(x)
     }
 }
 

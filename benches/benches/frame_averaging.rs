@@ -1,0 +1,36 @@
+//! The paper's Pretrain + FA encoder on the CPU backend (flex): ResNet-18 trunk (GroupNorm)
+//! over the 8 rotations of a 76x76 crop, AttentionPool2d, regular Frame Averaging.
+//! PyTorch on the same 2-core machine: 0.19 s for one observation, 11 s for a training step at
+//! batch 64 (512 trunk images).
+
+use std::time::Duration;
+
+use burn::tensor::{Device, Distribution, Tensor};
+use criterion::{criterion_group, criterion_main, Criterion};
+use equi_nn::encoder::{ImageEncoder, PretrainedFaEncoderConfig};
+
+fn bench(c: &mut Criterion) {
+    let dev = Device::flex();
+    dev.seed(0);
+    let enc = PretrainedFaEncoderConfig::new().init(&dev).unwrap();
+    let one = Tensor::<4>::random([1, 3, 84, 84], Distribution::Default, &dev);
+    let mut g = c.benchmark_group("pretrain_fa_resnet18_c8_76");
+    g.sample_size(10).measurement_time(Duration::from_secs(10));
+    g.bench_function("inference_one_observation", |b| {
+        b.iter(|| enc.encode(one.clone()).unwrap().into_data())
+    });
+    let ad = dev.clone().autodiff();
+    let train = PretrainedFaEncoderConfig::new().init(&ad).unwrap();
+    let batch = Tensor::<4>::random([64, 3, 84, 84], Distribution::Default, &ad);
+    g.measurement_time(Duration::from_secs(60));
+    g.bench_function("train_step_batch64_forward_backward", |b| {
+        b.iter(|| {
+            let y = train.encode(batch.clone()).unwrap();
+            std::hint::black_box(y.powf_scalar(2.0).mean().backward());
+        })
+    });
+    g.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

@@ -144,23 +144,37 @@ fn smooth(size: usize, a: nalgebra::Matrix2<f64>, d: &Device) -> Tensor<4> {
     Tensor::from_data(TensorData::new(v, [1, 3, size, size]), d)
 }
 
+/// Relative L2 error of FA at the 45-degree elements on a smooth input of `size`.
+fn error_at_45<E: ImageEncoder>(fa: &FrameAveraging<E>, size: usize, d: &Device) -> f32 {
+    let c8 = Group::cyclic(8).unwrap();
+    let y = fa.encode(smooth(size, nalgebra::Matrix2::identity(), d)).unwrap();
+    [1, 3, 5]
+        .iter()
+        .map(|&k| {
+            let g = GroupElement::rotation(k);
+            let lhs = fa.encode(smooth(size, c8.action_matrix(g), d)).unwrap();
+            let rhs = act_regular(y.clone(), 8, g);
+            ((lhs - rhs.clone()).powf_scalar(2.0).sum().into_scalar::<f32>()
+                / rhs.powf_scalar(2.0).sum().into_scalar::<f32>())
+            .sqrt()
+        })
+        .fold(0.0, f32::max)
+}
+
 #[test]
 fn frame_averaging_at_45_degrees_is_within_2_percent() {
     let d = dev();
-    let c8 = Group::cyclic(8).unwrap();
-    let mlp = PixelMlp::new(3 * 33 * 33, 16, &d);
-    let fa = FrameAveraging::new(mlp, 8, FrameAveragingMode::Regular).unwrap();
-    let y = fa.encode(smooth(33, nalgebra::Matrix2::identity(), &d)).unwrap();
-    for k in [1, 3] {
-        let g = GroupElement::rotation(k);
-        let lhs = fa.encode(smooth(33, c8.action_matrix(g), &d)).unwrap();
-        let rhs = act_regular(y.clone(), 8, g);
-        let err = ((lhs - rhs.clone()).powf_scalar(2.0).sum().into_scalar::<f32>()
-            / rhs.powf_scalar(2.0).sum().into_scalar::<f32>())
-        .sqrt();
-        println!("FA at {} degrees: {:.3}%", 45 * k, 100.0 * err);
-        assert!(err < 0.02, "{:.3}%", 100.0 * err);
-    }
+    let mlp =
+        FrameAveraging::new(PixelMlp::new(3 * 33 * 33, 16, &d), 8, FrameAveragingMode::Regular)
+            .unwrap();
+    let err = error_at_45(&mlp, 33, &d);
+    println!("FA(MLP) at 45 degrees: {:.3}%", 100.0 * err);
+    assert!(err < 0.02, "MLP: {:.3}%", 100.0 * err);
+    let resnet = ResNetCnnEncoderConfig::new().with_width(8).with_features(16).init(&d).unwrap();
+    let fa = FrameAveraging::new(resnet, 8, FrameAveragingMode::Regular).unwrap();
+    let err = error_at_45(&fa, 65, &d);
+    println!("FA(ResNet) at 45 degrees: {:.3}%", 100.0 * err);
+    assert!(err < 0.02, "ResNet: {:.3}%", 100.0 * err);
 }
 
 #[test]

@@ -3,11 +3,13 @@
 //! - [`scheduler`]: DDPM and DDIM with diffusers' numerics (betas, alphas_cumprod, add_noise,
 //!   step), checked against vectors produced by diffusers.
 //!
-//! The conditional 1-D U-Net, normalizers, EMA, the DiffusionPolicy and its trainer are not
-//! built yet.
+//! - [`unet`]: Diffusion Policy's ConditionalUnet1d, loading its state_dicts (safetensors).
+//!
+//! Normalizers, EMA, the DiffusionPolicy and its trainer are not built yet.
 #![warn(missing_docs)]
 
 pub mod error;
 pub mod scheduler;
+pub mod unet;
 
 pub use error::{DiffusionError, Result};

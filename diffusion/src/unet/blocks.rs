@@ -1,0 +1,112 @@
+//! The building blocks of Diffusion Policy's conditional 1-D U-Net.
+//!
+//! - `Conv1dBlock`: Conv1d(k, pad k/2) -> GroupNorm(groups) -> Mish, on `[B, C, T]`;
+//! - `ConditionalResidualBlock1d`: two Conv1dBlocks with FiLM between them
+//!   (`Mish -> Linear(cond) -> scale * x + bias`, or `x + bias` without scale), plus a 1x1
+//!   residual conv when the widths differ;
+//! - `sinusoidal_embedding`: `[sin(t w_i), cos(t w_i)]`, `w_i = exp(-i ln(10000) / (half - 1))`.
+
+use burn::module::Module;
+use burn::nn::conv::{Conv1d, Conv1dConfig};
+use burn::nn::{GroupNorm, GroupNormConfig, Linear, LinearConfig, PaddingConfig1d};
+use burn::tensor::activation::mish;
+use burn::tensor::{Device, Tensor, TensorData};
+
+/// Conv1d -> GroupNorm -> Mish.
+#[derive(Module, Debug)]
+pub struct Conv1dBlock {
+    /// `block.0` in Diffusion Policy.
+    pub conv: Conv1d,
+    /// `block.1`.
+    pub norm: GroupNorm,
+}
+
+impl Conv1dBlock {
+    /// `cin -> cout` with a `k` kernel and `groups` norm groups.
+    pub fn new(cin: usize, cout: usize, k: usize, groups: usize, device: &Device) -> Self {
+        Self {
+            conv: Conv1dConfig::new(cin, cout, k)
+                .with_padding(PaddingConfig1d::Explicit(k / 2, k / 2))
+                .init(device),
+            norm: GroupNormConfig::new(groups, cout).init(device),
+        }
+    }
+
+    /// `[B, cin, T] -> [B, cout, T]`.
+    pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
+        mish(self.norm.forward(self.conv.forward(x)))
+    }
+}
+
+/// The FiLM-conditioned residual block.
+#[derive(Module, Debug)]
+pub struct ConditionalResidualBlock1d {
+    /// The two conv blocks.
+    pub blocks: Vec<Conv1dBlock>,
+    /// `cond_encoder.1`: Linear(cond_dim, out or 2 out), after a Mish.
+    pub cond_encoder: Linear,
+    /// 1x1 conv when the widths differ.
+    pub residual_conv: Option<Conv1d>,
+    out_channels: usize,
+    scale: bool,
+}
+
+impl ConditionalResidualBlock1d {
+    /// `cin -> cout` conditioned on a `cond_dim` vector; `scale`: FiLM with scale and bias.
+    pub fn new(
+        cin: usize,
+        cout: usize,
+        cond_dim: usize,
+        k: usize,
+        groups: usize,
+        scale: bool,
+        device: &Device,
+    ) -> Self {
+        Self {
+            blocks: vec![
+                Conv1dBlock::new(cin, cout, k, groups, device),
+                Conv1dBlock::new(cout, cout, k, groups, device),
+            ],
+            cond_encoder: LinearConfig::new(cond_dim, if scale { 2 * cout } else { cout })
+                .init(device),
+            residual_conv: (cin != cout).then(|| Conv1dConfig::new(cin, cout, 1).init(device)),
+            out_channels: cout,
+            scale,
+        }
+    }
+
+    /// `x: [B, cin, T]`, `cond: [B, cond_dim]` -> `[B, cout, T]`.
+    pub fn forward(&self, x: Tensor<3>, cond: Tensor<2>) -> Tensor<3> {
+        let out = self.blocks[0].forward(x.clone());
+        let embed = self.cond_encoder.forward(mish(cond));
+        let b = embed.dims()[0];
+        let c = self.out_channels;
+        let out = if self.scale {
+            let e = embed.reshape([b, 2, c, 1]);
+            let scale = e.clone().narrow(1, 0, 1).reshape([b, c, 1]);
+            let bias = e.narrow(1, 1, 1).reshape([b, c, 1]);
+            out * scale + bias
+        } else {
+            out + embed.reshape([b, c, 1])
+        };
+        let out = self.blocks[1].forward(out);
+        let res = match &self.residual_conv {
+            Some(r) => r.forward(x),
+            None => x,
+        };
+        out + res
+    }
+}
+
+/// Sinusoidal embedding of timesteps: `[B] -> [B, dim]` (sin half, then cos half).
+pub fn sinusoidal_embedding(timesteps: &[f32], dim: usize, device: &Device) -> Tensor<2> {
+    let half = dim / 2;
+    let scale = (10000f64).ln() / (half as f64 - 1.0);
+    let mut v = Vec::with_capacity(timesteps.len() * dim);
+    for &t in timesteps {
+        let args: Vec<f32> = (0..half).map(|i| t * ((-(i as f64) * scale).exp() as f32)).collect();
+        v.extend(args.iter().map(|a| a.sin()));
+        v.extend(args.iter().map(|a| a.cos()));
+    }
+    Tensor::from_data(TensorData::new(v, [timesteps.len(), 2 * half]), device)
+}

@@ -1,0 +1,273 @@
+//! Diffusion Policy's ConditionalUnet1D (`conditional_unet1d.py`): a 1-D U-Net over the action
+//! horizon, conditioned by FiLM on `[step embedding, global condition]`.
+//!
+//! Down path: two residual blocks per level, Conv1d(3, stride 2, pad 1) except at the last level;
+//! two mid blocks; up path: concat the skip, two residual blocks, ConvTranspose1d(4, 2, 1);
+//! final Conv1dBlock + 1x1 conv. Step embedding: sinusoidal(d), Linear(d, 4d), Mish,
+//! Linear(4d, d). Parameter names map onto Diffusion Policy's state_dict keys
+//! ([`ConditionalUnet1d::load_diffusion_policy`]).
+
+use std::path::Path;
+
+use burn::config::Config;
+use burn::module::Module;
+use burn::nn::conv::{Conv1d, Conv1dConfig, ConvTranspose1d, ConvTranspose1dConfig};
+use burn::nn::{Linear, LinearConfig, PaddingConfig1d};
+use burn::store::{ModuleSnapshot, PyTorchToBurnAdapter, SafetensorsStore};
+use burn::tensor::activation::mish;
+use burn::tensor::{Device, Tensor};
+
+use super::blocks::{sinusoidal_embedding, ConditionalResidualBlock1d, Conv1dBlock};
+use crate::error::DiffusionError;
+
+/// Configuration of a [`ConditionalUnet1d`]; defaults follow the paper (DESIGN.md section 7).
+#[derive(Config, Debug)]
+pub struct ConditionalUnet1dConfig {
+    /// Action dimension (channels of the sample).
+    pub input_dim: usize,
+    /// Global condition size (observation features), 0 for none.
+    #[config(default = 0)]
+    pub global_cond_dim: usize,
+    /// Step embedding size.
+    #[config(default = 128)]
+    pub diffusion_step_embed_dim: usize,
+    /// Channels per level.
+    #[config(default = "vec![512, 1024, 2048]")]
+    pub down_dims: Vec<usize>,
+    /// Conv kernel size.
+    #[config(default = 5)]
+    pub kernel_size: usize,
+    /// GroupNorm groups.
+    #[config(default = 8)]
+    pub n_groups: usize,
+    /// FiLM with scale and bias (else bias only).
+    #[config(default = true)]
+    pub cond_predict_scale: bool,
+}
+
+/// One down level: two residual blocks and an optional downsampling conv.
+#[derive(Module, Debug)]
+pub struct DownLevel {
+    /// First residual block.
+    pub res1: ConditionalResidualBlock1d,
+    /// Second residual block.
+    pub res2: ConditionalResidualBlock1d,
+    /// Conv1d(3, stride 2, pad 1), absent at the last level.
+    pub downsample: Option<Conv1d>,
+}
+
+/// One up level: two residual blocks and the upsampling transposed conv.
+#[derive(Module, Debug)]
+pub struct UpLevel {
+    /// First residual block (takes the concatenated skip).
+    pub res1: ConditionalResidualBlock1d,
+    /// Second residual block.
+    pub res2: ConditionalResidualBlock1d,
+    /// ConvTranspose1d(4, stride 2, pad 1).
+    pub upsample: ConvTranspose1d,
+}
+
+/// The conditional 1-D U-Net (see the module docs).
+#[derive(Module, Debug)]
+pub struct ConditionalUnet1d {
+    /// `diffusion_step_encoder.1`.
+    pub step_linear1: Linear,
+    /// `diffusion_step_encoder.3`.
+    pub step_linear2: Linear,
+    /// Down levels.
+    pub down_modules: Vec<DownLevel>,
+    /// The two mid blocks.
+    pub mid_modules: Vec<ConditionalResidualBlock1d>,
+    /// Up levels.
+    pub up_modules: Vec<UpLevel>,
+    /// `final_conv.0`.
+    pub final_block: Conv1dBlock,
+    /// `final_conv.1`.
+    pub final_conv: Conv1d,
+    step_embed_dim: usize,
+    input_dim: usize,
+    global_cond_dim: usize,
+}
+
+impl ConditionalUnet1dConfig {
+    /// Builds the network.
+    pub fn init(&self, device: &Device) -> crate::Result<ConditionalUnet1d> {
+        let bad =
+            |reason: String| DiffusionError::Config { what: "ConditionalUnet1d".into(), reason };
+        if self.down_dims.is_empty() || self.input_dim == 0 {
+            return Err(bad("needs at least one level and input_dim >= 1".into()));
+        }
+        if self.n_groups == 0 {
+            return Err(bad("n_groups must be >= 1".into()));
+        }
+        if let Some(d) = self.down_dims.iter().find(|&&d| !d.is_multiple_of(self.n_groups)) {
+            return Err(bad(format!("width {d} is not divisible by n_groups {}", self.n_groups)));
+        }
+        if self.kernel_size.is_multiple_of(2) {
+            return Err(bad(format!(
+                "kernel size {} must be odd to keep the horizon",
+                self.kernel_size
+            )));
+        }
+        let dsed = self.diffusion_step_embed_dim;
+        if dsed < 4 || !dsed.is_multiple_of(2) {
+            return Err(bad(format!("step embedding {dsed} must be even and >= 4")));
+        }
+        let cond = dsed + self.global_cond_dim;
+        let (k, g, s) = (self.kernel_size, self.n_groups, self.cond_predict_scale);
+        let block = |a, b| ConditionalResidualBlock1d::new(a, b, cond, k, g, s, device);
+        let mut dims = vec![self.input_dim];
+        dims.extend(&self.down_dims);
+        let in_out: Vec<(usize, usize)> = dims.windows(2).map(|w| (w[0], w[1])).collect();
+        let down_modules = in_out
+            .iter()
+            .enumerate()
+            .map(|(i, &(a, b))| DownLevel {
+                res1: block(a, b),
+                res2: block(b, b),
+                downsample: (i + 1 < in_out.len()).then(|| {
+                    Conv1dConfig::new(b, b, 3)
+                        .with_stride(2)
+                        .with_padding(PaddingConfig1d::Explicit(1, 1))
+                        .init(device)
+                }),
+            })
+            .collect();
+        let mid = *dims.last().expect("levels");
+        let up_modules = in_out[1..]
+            .iter()
+            .rev()
+            .map(|&(a, b)| UpLevel {
+                res1: block(2 * b, a),
+                res2: block(a, a),
+                upsample: ConvTranspose1dConfig::new([a, a], 4)
+                    .with_stride(2)
+                    .with_padding(1)
+                    .init(device),
+            })
+            .collect();
+        let start = self.down_dims[0];
+        Ok(ConditionalUnet1d {
+            step_linear1: LinearConfig::new(dsed, 4 * dsed).init(device),
+            step_linear2: LinearConfig::new(4 * dsed, dsed).init(device),
+            down_modules,
+            mid_modules: vec![block(mid, mid), block(mid, mid)],
+            up_modules,
+            final_block: Conv1dBlock::new(start, start, k, g, device),
+            final_conv: Conv1dConfig::new(start, self.input_dim, 1).init(device),
+            step_embed_dim: dsed,
+            input_dim: self.input_dim,
+            global_cond_dim: self.global_cond_dim,
+        })
+    }
+}
+
+impl ConditionalUnet1d {
+    /// The FiLM condition `[step embedding, global condition]`: `[B, dsed + global]`. It is the
+    /// same for every denoising step of one action chunk but the step embedding.
+    pub fn condition(
+        &self,
+        timesteps: &[f32],
+        global_cond: Option<Tensor<2>>,
+        device: &Device,
+    ) -> crate::Result<Tensor<2>> {
+        let emb = sinusoidal_embedding(timesteps, self.step_embed_dim, device);
+        let step = self.step_linear2.forward(mish(self.step_linear1.forward(emb)));
+        match (global_cond, self.global_cond_dim) {
+            (None, 0) => Ok(step),
+            (Some(g), d) if g.dims() == [timesteps.len(), d] && d > 0 => {
+                Ok(Tensor::cat(vec![step, g], 1))
+            }
+            (g, d) => Err(DiffusionError::Shape {
+                what: "ConditionalUnet1d global condition".into(),
+                reason: format!(
+                    "got {:?}, expected [{}, {d}]",
+                    g.map(|t| t.dims()),
+                    timesteps.len()
+                ),
+            }),
+        }
+    }
+
+    /// `sample: [B, T, input_dim]`, one timestep per batch element, `global_cond: [B, G]` ->
+    /// the prediction `[B, T, input_dim]`. T must be divisible by 2^(levels - 1).
+    pub fn forward(
+        &self,
+        sample: Tensor<3>,
+        timesteps: &[f32],
+        global_cond: Option<Tensor<2>>,
+    ) -> crate::Result<Tensor<3>> {
+        let [b, t, d] = sample.dims();
+        let factor = 1 << (self.down_modules.len() - 1);
+        if d != self.input_dim || timesteps.len() != b || !t.is_multiple_of(factor) {
+            return Err(DiffusionError::Shape {
+                what: "ConditionalUnet1d".into(),
+                reason: format!(
+                    "sample [{b}, {t}, {d}] with {} timesteps: expected [B, T, {}], B timesteps, T divisible by {factor}",
+                    timesteps.len(),
+                    self.input_dim
+                ),
+            });
+        }
+        let cond = self.condition(timesteps, global_cond, &sample.device())?;
+        let mut x = sample.swap_dims(1, 2);
+        let mut skips = vec![];
+        for level in &self.down_modules {
+            x = level.res2.forward(level.res1.forward(x, cond.clone()), cond.clone());
+            skips.push(x.clone());
+            if let Some(down) = &level.downsample {
+                x = down.forward(x);
+            }
+        }
+        for m in &self.mid_modules {
+            x = m.forward(x, cond.clone());
+        }
+        for level in &self.up_modules {
+            let skip = skips.pop().expect("one skip per level");
+            x = Tensor::cat(vec![x, skip], 1);
+            x = level.res2.forward(level.res1.forward(x, cond.clone()), cond.clone());
+            x = level.upsample.forward(x);
+        }
+        Ok(self.final_conv.forward(self.final_block.forward(x)).swap_dims(1, 2))
+    }
+
+    /// Loads a Diffusion Policy `ConditionalUnet1D` state_dict saved as safetensors, with its
+    /// original key names. Missing, unexpected and mis-shaped keys are errors listing the keys.
+    pub fn load_diffusion_policy(mut self, path: impl AsRef<Path>) -> crate::Result<Self> {
+        let path = path.as_ref();
+        let file = path.display().to_string();
+        let fail =
+            |reason: String| DiffusionError::Config { what: format!("loading {file}"), reason };
+        if !path.is_file() {
+            return Err(fail("no such file".into()));
+        }
+        let mut store = SafetensorsStore::from_file(path)
+            .with_from_adapter(PyTorchToBurnAdapter)
+            .with_key_remapping(r"^diffusion_step_encoder\.1\.", "step_linear1.")
+            .with_key_remapping(r"^diffusion_step_encoder\.3\.", "step_linear2.")
+            .with_key_remapping(r"blocks\.(\d)\.block\.0\.", "blocks.$1.conv.")
+            .with_key_remapping(r"blocks\.(\d)\.block\.1\.", "blocks.$1.norm.")
+            .with_key_remapping(r"cond_encoder\.1\.", "cond_encoder.")
+            .with_key_remapping(r"^(down|up)_modules\.(\d+)\.0\.", "${1}_modules.$2.res1.")
+            .with_key_remapping(r"^(down|up)_modules\.(\d+)\.1\.", "${1}_modules.$2.res2.")
+            .with_key_remapping(r"^down_modules\.(\d+)\.2\.conv\.", "down_modules.$1.downsample.")
+            .with_key_remapping(r"^up_modules\.(\d+)\.2\.conv\.", "up_modules.$1.upsample.")
+            .with_key_remapping(r"^final_conv\.0\.block\.0\.", "final_block.conv.")
+            .with_key_remapping(r"^final_conv\.0\.block\.1\.", "final_block.norm.")
+            .with_key_remapping(r"^final_conv\.1\.", "final_conv.")
+            .allow_partial(true);
+        let result = self.load_from(&mut store).map_err(|e| fail(format!("{e}")))?;
+        if !result.errors.is_empty() {
+            let errs: Vec<String> = result.errors.iter().map(|e| format!("{e}")).collect();
+            return Err(fail(format!("mis-shaped or unreadable keys: {}", errs.join("; "))));
+        }
+        if !result.missing.is_empty() {
+            let keys: Vec<&str> = result.missing.iter().map(|(k, _)| k.as_str()).collect();
+            return Err(fail(format!("missing keys: {}", keys.join(", "))));
+        }
+        if !result.unused.is_empty() {
+            return Err(fail(format!("unexpected keys: {}", result.unused.join(", "))));
+        }
+        Ok(self)
+    }
+}

@@ -1,0 +1,7 @@
+//! Diffusion Policy's conditional 1-D U-Net.
+
+mod blocks;
+mod conditional_unet1d;
+
+pub use blocks::{sinusoidal_embedding, ConditionalResidualBlock1d, Conv1dBlock};
+pub use conditional_unet1d::{ConditionalUnet1d, ConditionalUnet1dConfig, DownLevel, UpLevel};

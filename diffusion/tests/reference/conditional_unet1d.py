@@ -1,5 +1,5 @@
 """Reference for ConditionalUnet1d: Diffusion Policy's ConditionalUnet1D (model/diffusion/
-conditional_unet1d.py and conv1d_components.py, re-typed here without einops), random init,
+conditional_unet1d.py and conv1d_components.py, re-typed here without einops), random init with perturbed GroupNorm affines,
 small dims. Writes conditional_unet1d.safetensors (the state_dict with its original keys) and
 conditional_unet1d.txt (`output v0 v1 ...` for the inputs below).
 Run: pip install torch safetensors; python conditional_unet1d.py
@@ -130,6 +130,11 @@ def pattern(shape, seed):
 def main():
     torch.manual_seed(0)
     m = ConditionalUnet1D(input_dim=4, global_cond_dim=6, dsed=8, down_dims=[8, 16, 32], k=5, n_groups=4, cps=True).eval()
+    with torch.no_grad():  # perturbed GroupNorm affines, so a wrong mapping of them shows
+        for mod in m.modules():
+            if isinstance(mod, nn.GroupNorm):
+                mod.weight.uniform_(0.5, 1.5)
+                mod.bias.uniform_(-0.3, 0.3)
     sample, cond = pattern((2, 8, 4), 1.0), pattern((2, 6), 2.0)
     t = torch.tensor([3.0, 71.0])
     with torch.no_grad():

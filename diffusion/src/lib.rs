@@ -5,10 +5,14 @@
 //!
 //! - [`unet`]: Diffusion Policy's ConditionalUnet1d, loading its state_dicts (safetensors).
 //!
-//! Normalizers, EMA, the DiffusionPolicy and its trainer are not built yet.
+//! - [`normalizer`]: Diffusion Policy's LinearNormalizer; [`ema`]: EMAModel's schedule.
+//!
+//! The DiffusionPolicy and its trainer are not built yet.
 #![warn(missing_docs)]
 
+pub mod ema;
 pub mod error;
+pub mod normalizer;
 pub mod scheduler;
 pub mod unet;
 

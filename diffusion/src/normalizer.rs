@@ -44,7 +44,7 @@ impl LinearNormalizer {
         if features == 0 || modes.len() != features {
             return Err(bad(format!("{} modes for {features} features", modes.len())));
         }
-        if data.is_empty() || data.len() % features != 0 {
+        if data.is_empty() || !data.len().is_multiple_of(features) {
             return Err(bad(format!(
                 "{} values are not a non-empty multiple of {features} features",
                 data.len()

@@ -7,12 +7,15 @@
 //!
 //! - [`normalizer`]: Diffusion Policy's LinearNormalizer; [`ema`]: EMAModel's schedule.
 //!
-//! The DiffusionPolicy and its trainer are not built yet.
+//! - [`policy`]: DiffusionPolicy (encoder + proprioception -> U-Net condition; loss; sampling).
+//!
+//! The trainer (AdamW, schedules, checkpoints, resume) is not built yet.
 #![warn(missing_docs)]
 
 pub mod ema;
 pub mod error;
 pub mod normalizer;
+pub mod policy;
 pub mod scheduler;
 pub mod unet;
 

@@ -1,0 +1,235 @@
+//! DiffusionPolicy: an image encoder (the equi-nn interface) plus proprioception give the global
+//! condition of a ConditionalUnet1d that denoises a horizon of (normalised) actions with DDPM.
+//!
+//! Observation: images `[B, n_obs, C, H, W]`, proprioception `[B, n_obs, P]`; actions
+//! `[B, horizon, A]`. The condition is `[encoder(images) per step, normalised proprio]`
+//! flattened, `n_obs * (F + P)` values. The executed chunk is steps
+//! `n_obs - 1 .. n_obs - 1 + n_action_steps` of the sampled horizon (Diffusion Policy).
+
+use burn::config::Config;
+use burn::module::Module;
+use burn::tensor::{Distribution, Tensor};
+use equi_nn::encoder::ImageEncoder;
+
+use crate::error::DiffusionError;
+use crate::normalizer::LinearNormalizer;
+use crate::scheduler::{DdpmScheduler, DdpmSchedulerConfig, PredictionType};
+use crate::unet::{ConditionalUnet1d, ConditionalUnet1dConfig};
+
+/// Configuration of a [`DiffusionPolicy`]; defaults are the paper's.
+#[derive(Config, Debug)]
+pub struct DiffusionPolicyConfig {
+    /// Action vector size A (10: position, rotation 6D, gripper).
+    #[config(default = 10)]
+    pub action_dim: usize,
+    /// Proprioception size P per observation step.
+    pub proprio_dim: usize,
+    /// Predicted action steps.
+    #[config(default = 16)]
+    pub horizon: usize,
+    /// Observation steps.
+    #[config(default = 2)]
+    pub n_obs_steps: usize,
+    /// Executed action steps.
+    #[config(default = 8)]
+    pub n_action_steps: usize,
+    /// The U-Net (its `input_dim` and `global_cond_dim` are set from the policy).
+    pub unet: ConditionalUnet1dConfig,
+    /// The noise scheduler.
+    pub scheduler: DdpmSchedulerConfig,
+}
+
+/// A batch of observations.
+#[derive(Clone, Debug)]
+pub struct ObservationBatch {
+    /// `[B, n_obs, C, H, W]`.
+    pub images: Tensor<5>,
+    /// `[B, n_obs, P]`.
+    pub proprio: Tensor<3>,
+}
+
+/// The diffusion policy (see the module docs).
+#[derive(Module, Debug)]
+pub struct DiffusionPolicy<E> {
+    /// The image encoder.
+    pub encoder: E,
+    /// The denoiser.
+    pub unet: ConditionalUnet1d,
+    /// Action normaliser (fitted on the dataset).
+    pub action_normalizer: LinearNormalizer,
+    /// Proprioception normaliser.
+    pub proprio_normalizer: LinearNormalizer,
+    #[module(skip)]
+    scheduler: DdpmScheduler,
+    horizon: usize,
+    n_obs_steps: usize,
+    n_action_steps: usize,
+    action_dim: usize,
+    proprio_dim: usize,
+}
+
+fn shape_err(what: &str, reason: String) -> DiffusionError {
+    DiffusionError::Shape { what: what.into(), reason }
+}
+
+impl DiffusionPolicyConfig {
+    /// Builds the policy around `encoder` and fitted normalisers.
+    pub fn init<E: ImageEncoder + Module>(
+        &self,
+        encoder: E,
+        action_normalizer: LinearNormalizer,
+        proprio_normalizer: LinearNormalizer,
+        device: &burn::tensor::Device,
+    ) -> crate::Result<DiffusionPolicy<E>> {
+        let bad =
+            |reason: String| DiffusionError::Config { what: "DiffusionPolicy".into(), reason };
+        if self.n_obs_steps == 0 || self.n_action_steps == 0 {
+            return Err(bad("n_obs_steps and n_action_steps must be >= 1".into()));
+        }
+        if self.horizon < self.n_obs_steps + self.n_action_steps - 1 {
+            return Err(bad(format!(
+                "horizon {} is shorter than n_obs_steps + n_action_steps - 1 = {}",
+                self.horizon,
+                self.n_obs_steps + self.n_action_steps - 1
+            )));
+        }
+        if action_normalizer.features() != self.action_dim
+            || proprio_normalizer.features() != self.proprio_dim
+        {
+            return Err(bad(format!(
+                "normalisers for {} actions / {} proprio values, config {} / {}",
+                action_normalizer.features(),
+                proprio_normalizer.features(),
+                self.action_dim,
+                self.proprio_dim
+            )));
+        }
+        let cond = self.n_obs_steps * (encoder.output().dim() + self.proprio_dim);
+        let unet = ConditionalUnet1dConfig {
+            input_dim: self.action_dim,
+            global_cond_dim: cond,
+            ..self.unet.clone()
+        }
+        .init(device)?;
+        Ok(DiffusionPolicy {
+            encoder,
+            unet,
+            action_normalizer,
+            proprio_normalizer,
+            scheduler: self.scheduler.init()?,
+            horizon: self.horizon,
+            n_obs_steps: self.n_obs_steps,
+            n_action_steps: self.n_action_steps,
+            action_dim: self.action_dim,
+            proprio_dim: self.proprio_dim,
+        })
+    }
+}
+
+fn check_finite<const D: usize>(what: &str, t: &Tensor<D>) -> crate::Result<()> {
+    let bad = t.clone().is_nan().any().into_scalar::<bool>()
+        || t.clone().abs().max().into_scalar::<f32>().is_infinite();
+    if bad {
+        return Err(shape_err(what, format!("{:?} contains NaN or infinite values", t.dims())));
+    }
+    Ok(())
+}
+
+impl<E: ImageEncoder + Module> DiffusionPolicy<E> {
+    /// The noise scheduler.
+    pub fn scheduler(&self) -> &DdpmScheduler {
+        &self.scheduler
+    }
+
+    /// The U-Net's global condition for an observation batch: `[B, n_obs * (F + P)]`.
+    pub fn global_condition(&self, obs: &ObservationBatch) -> crate::Result<Tensor<2>> {
+        let [b, n, c, h, w] = obs.images.dims();
+        let [pb, pn, p] = obs.proprio.dims();
+        if n != self.n_obs_steps || pb != b || pn != n || p != self.proprio_dim {
+            return Err(shape_err(
+                "DiffusionPolicy observation",
+                format!(
+                    "images {:?} and proprio {:?}: expected [B, {o}, C, H, W] and [B, {o}, {}]",
+                    obs.images.dims(),
+                    obs.proprio.dims(),
+                    self.proprio_dim,
+                    o = self.n_obs_steps
+                ),
+            ));
+        }
+        check_finite("DiffusionPolicy images", &obs.images)?;
+        check_finite("DiffusionPolicy proprio", &obs.proprio)?;
+        let feats = self
+            .encoder
+            .encode(obs.images.clone().reshape([b * n, c, h, w]))
+            .map_err(|e| shape_err("DiffusionPolicy encoder", e.to_string()))?;
+        let f = feats.dims()[1];
+        let proprio = self.proprio_normalizer.normalize(obs.proprio.clone())?.reshape([b, n * p]);
+        Ok(Tensor::cat(vec![feats.reshape([b, n * f]), proprio], 1))
+    }
+
+    /// The denoising loss (MSE to the noise, or to the clean actions for sample prediction)
+    /// at random timesteps; `actions: [B, horizon, A]` in the policy's action representation.
+    pub fn compute_loss(
+        &self,
+        obs: &ObservationBatch,
+        actions: Tensor<3>,
+    ) -> crate::Result<Tensor<1>> {
+        let [b, t, a] = actions.dims();
+        if t != self.horizon || a != self.action_dim {
+            return Err(shape_err(
+                "DiffusionPolicy actions",
+                format!(
+                    "{:?}, expected [B, {}, {}]",
+                    actions.dims(),
+                    self.horizon,
+                    self.action_dim
+                ),
+            ));
+        }
+        check_finite("DiffusionPolicy actions", &actions)?;
+        let cond = self.global_condition(obs)?;
+        let device = actions.device();
+        let x0 = self.action_normalizer.normalize(actions)?;
+        let noise = Tensor::<3>::random([b, t, a], Distribution::Normal(0.0, 1.0), &device);
+        let steps = self.scheduler.config().num_train_timesteps;
+        let draws: Vec<f32> =
+            Tensor::<1>::random([b], Distribution::Uniform(0.0, steps as f64), &device)
+                .into_data()
+                .try_to_vec()
+                .expect("floats");
+        let ts: Vec<usize> = draws.iter().map(|&v| (v as usize).min(steps - 1)).collect();
+        let noisy = self.scheduler.add_noise(x0.clone(), noise.clone(), &ts)?;
+        let tf: Vec<f32> = ts.iter().map(|&t| t as f32).collect();
+        let pred = self.unet.forward(noisy, &tf, Some(cond))?;
+        let target = match self.scheduler.config().prediction_type {
+            PredictionType::Epsilon => noise,
+            PredictionType::Sample => x0,
+        };
+        Ok((pred - target).powf_scalar(2.0).mean())
+    }
+
+    /// Samples a full horizon of actions `[B, horizon, A]` (unnormalised) with the scheduler's
+    /// timesteps; the condition is computed once per chunk.
+    pub fn sample_horizon(&self, obs: &ObservationBatch) -> crate::Result<Tensor<3>> {
+        let cond = self.global_condition(obs)?;
+        let b = cond.dims()[0];
+        let device = cond.device();
+        let mut x = Tensor::<3>::random(
+            [b, self.horizon, self.action_dim],
+            Distribution::Normal(0.0, 1.0),
+            &device,
+        );
+        for &t in self.scheduler.timesteps() {
+            let pred = self.unet.forward(x.clone(), &vec![t as f32; b], Some(cond.clone()))?;
+            x = self.scheduler.step(pred, t, x, None)?.prev_sample;
+        }
+        self.action_normalizer.unnormalize(x)
+    }
+
+    /// The executed action chunk `[B, n_action_steps, A]`.
+    pub fn predict_action(&self, obs: &ObservationBatch) -> crate::Result<Tensor<3>> {
+        let start = self.n_obs_steps - 1;
+        Ok(self.sample_horizon(obs)?.narrow(1, start, self.n_action_steps))
+    }
+}

@@ -1,0 +1,121 @@
+//! DiffusionPolicy end to end on toy data: it learns a bimodal action distribution (what a
+//! regression policy cannot: an MSE regressor on this data collapses to the mean, 0), and
+//! rejects bad input.
+
+use burn::module::Module;
+use burn::optim::{AdamWConfig, GradientsParams};
+use burn::tensor::{Device, Distribution, Tensor};
+use diffusion::normalizer::{LinearNormalizer, NormalizerMode};
+use diffusion::policy::{DiffusionPolicy, DiffusionPolicyConfig, ObservationBatch};
+use diffusion::scheduler::DdpmSchedulerConfig;
+use diffusion::unet::ConditionalUnet1dConfig;
+use equi_nn::encoder::{FeatureRepresentation, ImageEncoder};
+
+/// An encoder that ignores the image (the toy observation carries no information).
+#[derive(Module, Debug)]
+struct Blind {
+    features: usize,
+}
+
+impl ImageEncoder for Blind {
+    fn encode(&self, images: Tensor<4>) -> equi_nn::Result<Tensor<2>> {
+        Ok(Tensor::zeros([images.dims()[0], self.features], &images.device()))
+    }
+    fn output(&self) -> FeatureRepresentation {
+        FeatureRepresentation::Plain { dim: self.features }
+    }
+}
+
+fn config() -> DiffusionPolicyConfig {
+    DiffusionPolicyConfig::new(
+        1,
+        ConditionalUnet1dConfig::new(1)
+            .with_down_dims(vec![16, 32])
+            .with_diffusion_step_embed_dim(16)
+            .with_kernel_size(3),
+        DdpmSchedulerConfig::new().with_num_train_timesteps(50),
+    )
+    .with_action_dim(1)
+    .with_horizon(4)
+    .with_n_obs_steps(1)
+    .with_n_action_steps(2)
+}
+
+fn policy(device: &Device) -> DiffusionPolicy<Blind> {
+    let actions = LinearNormalizer::fit(&[-1.0, 1.0], 1, &[NormalizerMode::Range], device).unwrap();
+    let proprio = LinearNormalizer::fit(&[0.0, 0.0], 1, &[NormalizerMode::Range], device).unwrap();
+    config().init(Blind { features: 1 }, actions, proprio, device).unwrap()
+}
+
+fn obs(b: usize, device: &Device) -> ObservationBatch {
+    ObservationBatch {
+        images: Tensor::zeros([b, 1, 1, 2, 2], device),
+        proprio: Tensor::zeros([b, 1, 1], device),
+    }
+}
+
+const STEPS: usize = 400;
+
+#[test]
+fn learns_both_modes_of_a_bimodal_action() {
+    let device = Device::flex().autodiff();
+    device.seed(11);
+    let mut policy = policy(&device);
+    let mut optim =
+        AdamWConfig::new().with_beta_1(0.95).with_epsilon(1e-8).with_weight_decay(1e-6).init();
+    let batch = 64;
+    for _ in 0..STEPS {
+        // +1 or -1 with equal chance, the same for the whole horizon.
+        let sign =
+            Tensor::<3>::random([batch, 1, 1], Distribution::Bernoulli(0.5), &device) * 2.0 - 1.0;
+        let actions = sign.repeat_dim(1, 4);
+        let loss = policy.compute_loss(&obs(batch, &device), actions).unwrap();
+        let grads = GradientsParams::from_grads(loss.backward(), &policy);
+        policy = optim.step(1e-3, policy, grads);
+    }
+    let eval = policy.valid();
+    let samples: Vec<f32> = eval
+        .predict_action(&obs(200, &Device::flex()))
+        .unwrap()
+        .narrow(1, 0, 1)
+        .into_data()
+        .try_to_vec()
+        .unwrap();
+    let frac = |f: &dyn Fn(f32) -> bool| {
+        samples.iter().filter(|&&v| f(v)).count() as f64 / samples.len() as f64
+    };
+    let (plus, minus, middle) =
+        (frac(&|v| v > 0.5), frac(&|v| v < -0.5), frac(&|v| v.abs() <= 0.5));
+    println!("modes: +1 {plus:.2}, -1 {minus:.2}, in between {middle:.3}");
+    assert!((0.3..=0.7).contains(&plus) && (0.3..=0.7).contains(&minus), "+1 {plus}, -1 {minus}");
+    assert!(middle < 0.05, "in between {middle}");
+}
+
+#[test]
+fn bad_input_names_what_differs() {
+    let d = Device::flex();
+    let p = policy(&d);
+    let e = p.compute_loss(&obs(2, &d), Tensor::zeros([2, 3, 1], &d)).unwrap_err();
+    assert!(e.to_string().contains("expected [B, 4, 1]"), "{e}");
+    let bad_obs = ObservationBatch {
+        images: Tensor::zeros([2, 2, 1, 2, 2], &d),
+        proprio: Tensor::zeros([2, 2, 1], &d),
+    };
+    let e = p.compute_loss(&bad_obs, Tensor::zeros([2, 4, 1], &d)).unwrap_err();
+    assert!(e.to_string().contains("expected [B, 1, C, H, W]"), "{e}");
+    let nan = Tensor::<3>::zeros([2, 4, 1], &d) / 0.0;
+    let e = p.compute_loss(&obs(2, &d), nan).unwrap_err();
+    assert!(e.to_string().contains("NaN"), "{e}");
+    let actions = LinearNormalizer::fit(&[-1.0, 1.0], 1, &[NormalizerMode::Range], &d).unwrap();
+    let proprio = LinearNormalizer::fit(&[0.0, 0.0], 1, &[NormalizerMode::Range], &d).unwrap();
+    let e = config()
+        .with_horizon(1)
+        .with_n_action_steps(2)
+        .with_n_obs_steps(1)
+        .init(Blind { features: 1 }, actions, proprio, &d)
+        .unwrap_err();
+    assert!(
+        e.to_string().contains("horizon 1 is shorter than n_obs_steps + n_action_steps - 1 = 2"),
+        "{e}"
+    );
+}

@@ -9,7 +9,8 @@
 //!
 //! - [`policy`]: DiffusionPolicy (encoder + proprioception -> U-Net condition; loss; sampling).
 //!
-//! The trainer (AdamW, schedules, checkpoints, resume) is not built yet.
+//! - [`trainer`]: AdamW, warm-up + cosine, EMA, global clipping, progress, metrics, atomic
+//!   checkpoints and exact resume.
 #![warn(missing_docs)]
 
 pub mod ema;
@@ -17,6 +18,7 @@ pub mod error;
 pub mod normalizer;
 pub mod policy;
 pub mod scheduler;
+pub mod trainer;
 pub mod unet;
 
 pub use error::{DiffusionError, Result};

@@ -1,0 +1,312 @@
+//! The training loop of a DiffusionPolicy: AdamW with the paper's settings, linear warm-up from
+//! 0 then cosine decay to 0 (Diffusion Policy's `get_scheduler("cosine")`), optional global
+//! gradient-norm clipping (burn's own clipping is per tensor), EMA, a progress bar (step, loss,
+//! learning rate, samples per second), a JSON-lines metrics log, and atomic checkpoints from
+//! which training resumes exactly.
+//!
+//! Exact resume: every step reseeds the device with `seed + step` before drawing noise and
+//! timesteps, batches come from a [`BatchSource`] indexed by step, and a checkpoint holds the
+//! model, the EMA copy, the optimizer state and the step. A checkpoint is written to
+//! `step-NNNNNNNN.tmp/`, renamed to `step-NNNNNNNN/`, then `latest` is replaced by a rename.
+
+use std::fs;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use burn::config::Config;
+use burn::module::{Module, ModuleDisplay, ModuleVisitor, Param};
+use burn::optim::{AdamWConfig, GradientsParams};
+use burn::tensor::{Device, Tensor};
+use equi_nn::encoder::ImageEncoder;
+
+use crate::ema::{Ema, EmaConfig};
+use crate::error::DiffusionError;
+use crate::policy::{DiffusionPolicy, ObservationBatch};
+
+/// Training hyper-parameters; defaults are the paper's (DESIGN.md section 7).
+#[derive(Config, Debug)]
+pub struct TrainerConfig {
+    /// Total optimisation steps (the cosine reaches 0 here).
+    pub total_steps: usize,
+    /// Peak learning rate.
+    #[config(default = 1e-4)]
+    pub lr: f64,
+    /// AdamW beta 1.
+    #[config(default = 0.95)]
+    pub beta_1: f32,
+    /// AdamW beta 2.
+    #[config(default = 0.999)]
+    pub beta_2: f32,
+    /// AdamW epsilon.
+    #[config(default = 1e-8)]
+    pub epsilon: f32,
+    /// AdamW weight decay.
+    #[config(default = 1e-6)]
+    pub weight_decay: f32,
+    /// Linear warm-up steps from 0.
+    #[config(default = 500)]
+    pub warmup_steps: usize,
+    /// Global gradient-norm clipping.
+    pub max_grad_norm: Option<f64>,
+    /// EMA schedule.
+    #[config(default = "EmaConfig::new()")]
+    pub ema: EmaConfig,
+    /// Write a checkpoint every this many steps (0: never).
+    #[config(default = 0)]
+    pub checkpoint_every: usize,
+    /// Seed of every random draw (reseeded per step).
+    #[config(default = 42)]
+    pub seed: u64,
+    /// Show a progress bar.
+    #[config(default = true)]
+    pub progress: bool,
+}
+
+impl TrainerConfig {
+    /// The learning rate at `step`: `lr * step / warmup`, then
+    /// `lr * 0.5 (1 + cos(pi * (step - warmup) / (total - warmup)))`.
+    pub fn lr_at(&self, step: usize) -> f64 {
+        if step < self.warmup_steps {
+            return self.lr * step as f64 / self.warmup_steps.max(1) as f64;
+        }
+        let span = self.total_steps.saturating_sub(self.warmup_steps).max(1) as f64;
+        let p = ((step - self.warmup_steps) as f64 / span).min(1.0);
+        self.lr * 0.5 * (1.0 + (std::f64::consts::PI * p).cos())
+    }
+}
+
+/// Where training batches come from: `(observations, actions)` for a step, deterministic in the
+/// step so that a resumed run sees the same data.
+pub trait BatchSource {
+    /// The batch of optimisation step `step`.
+    fn batch(
+        &mut self,
+        step: usize,
+        device: &Device,
+    ) -> crate::Result<(ObservationBatch, Tensor<3>)>;
+}
+
+/// The training state (see the module docs).
+pub struct Trainer<E: ImageEncoder + Module> {
+    /// The online policy (on an autodiff device).
+    pub policy: DiffusionPolicy<E>,
+    /// The EMA copy used for evaluation.
+    pub ema: Ema<DiffusionPolicy<E>>,
+    /// Completed optimisation steps.
+    pub step: usize,
+    optim: burn::optim::ModuleOptimizer,
+    config: TrainerConfig,
+    device: Device,
+    dir: PathBuf,
+}
+
+struct GradNorm<'a> {
+    grads: &'a GradientsParams,
+    sum: f64,
+}
+
+impl ModuleVisitor for GradNorm<'_> {
+    fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+        if let Some(g) = self.grads.get::<D>(p.id) {
+            self.sum += g.powf_scalar(2.0).sum().into_scalar::<f32>() as f64;
+        }
+    }
+}
+
+struct Scale<'a> {
+    grads: &'a mut GradientsParams,
+    factor: f32,
+    ids: Vec<burn::module::ParamId>,
+}
+
+impl ModuleVisitor for Scale<'_> {
+    fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+        if let Some(g) = self.grads.remove::<D>(p.id) {
+            self.grads.register(p.id, g * self.factor);
+            self.ids.push(p.id);
+        }
+    }
+}
+
+fn io_err(what: &str, e: impl std::fmt::Display) -> DiffusionError {
+    DiffusionError::Config { what: what.into(), reason: e.to_string() }
+}
+
+impl<E: ImageEncoder + Module + ModuleDisplay> Trainer<E> {
+    /// Starts training `policy` (built on an autodiff `device`), writing logs and checkpoints to
+    /// `dir`.
+    pub fn new(
+        policy: DiffusionPolicy<E>,
+        config: TrainerConfig,
+        device: Device,
+        dir: impl AsRef<Path>,
+    ) -> crate::Result<Self> {
+        if config.total_steps == 0 {
+            return Err(DiffusionError::Config {
+                what: "Trainer".into(),
+                reason: "total_steps must be >= 1".into(),
+            });
+        }
+        let dir = dir.as_ref().to_path_buf();
+        fs::create_dir_all(&dir).map_err(|e| io_err(&format!("creating {}", dir.display()), e))?;
+        let optim = AdamWConfig::new()
+            .with_beta_1(config.beta_1)
+            .with_beta_2(config.beta_2)
+            .with_epsilon(config.epsilon)
+            .with_weight_decay(config.weight_decay)
+            .init();
+        let ema = Ema::new(&policy, config.ema.clone());
+        Ok(Self { policy, ema, step: 0, optim, config, device, dir })
+    }
+
+    /// One optimisation step; returns the loss.
+    pub fn train_step(&mut self, source: &mut impl BatchSource) -> crate::Result<f32> {
+        self.device.seed(self.config.seed.wrapping_add(self.step as u64));
+        let (obs, actions) = source.batch(self.step, &self.device)?;
+        let loss = self.policy.compute_loss(&obs, actions)?;
+        let value = loss.clone().into_scalar::<f32>();
+        if !value.is_finite() {
+            return Err(DiffusionError::Config {
+                what: "Trainer".into(),
+                reason: format!("loss is {value} at step {}", self.step),
+            });
+        }
+        let mut grads = GradientsParams::from_grads(loss.backward(), &self.policy);
+        if let Some(max) = self.config.max_grad_norm {
+            let mut n = GradNorm { grads: &grads, sum: 0.0 };
+            self.policy.visit(&mut n);
+            let norm = n.sum.sqrt();
+            if norm > max {
+                let mut s =
+                    Scale { grads: &mut grads, factor: (max / (norm + 1e-6)) as f32, ids: vec![] };
+                self.policy.visit(&mut s);
+            }
+        }
+        let lr = self.config.lr_at(self.step);
+        self.policy = self.optim.step(lr, self.policy.clone(), grads);
+        self.ema.update(&self.policy);
+        self.step += 1;
+        Ok(value)
+    }
+
+    /// Trains until `until` steps are done (at most `total_steps`), logging every step to
+    /// `metrics.jsonl` and checkpointing every `checkpoint_every` steps.
+    pub fn train(&mut self, source: &mut impl BatchSource, until: usize) -> crate::Result<()> {
+        let until = until.min(self.config.total_steps);
+        let log_path = self.dir.join("metrics.jsonl");
+        let mut log = fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&log_path)
+            .map_err(|e| io_err(&format!("opening {}", log_path.display()), e))?;
+        let bar = if self.config.progress {
+            indicatif::ProgressBar::new(until as u64)
+        } else {
+            indicatif::ProgressBar::hidden()
+        };
+        bar.set_style(
+            indicatif::ProgressStyle::with_template(
+                "{bar:30} {pos}/{len} {msg} [{elapsed} < {eta}]",
+            )
+            .expect("a valid template"),
+        );
+        bar.set_position(self.step as u64);
+        while self.step < until {
+            let start = Instant::now();
+            let lr = self.config.lr_at(self.step);
+            let loss = self.train_step(source)?;
+            let secs = start.elapsed().as_secs_f64();
+            writeln!(
+                log,
+                "{{\"step\": {}, \"loss\": {loss}, \"lr\": {lr}, \"seconds\": {secs:.4}}}",
+                self.step
+            )
+            .map_err(|e| io_err("writing metrics.jsonl", e))?;
+            bar.set_position(self.step as u64);
+            bar.set_message(format!(
+                "loss {loss:.4} lr {lr:.2e} {:.1} steps/s",
+                1.0 / secs.max(1e-9)
+            ));
+            if self.config.checkpoint_every > 0
+                && self.step.is_multiple_of(self.config.checkpoint_every)
+            {
+                self.save()?;
+            }
+        }
+        bar.finish();
+        Ok(())
+    }
+
+    /// Writes a checkpoint of the current step atomically and points `latest` at it.
+    pub fn save(&self) -> crate::Result<PathBuf> {
+        let name = format!("step-{:08}", self.step);
+        let tmp = self.dir.join(format!("{name}.tmp"));
+        let done = self.dir.join(&name);
+        let ctx = |what: &str| format!("checkpoint {}: {what}", done.display());
+        let _ = fs::remove_dir_all(&tmp);
+        fs::create_dir_all(&tmp).map_err(|e| io_err(&ctx("creating"), e))?;
+        self.policy
+            .clone()
+            .save_file(tmp.join("model.bpk"))
+            .map_err(|e| io_err(&ctx("model"), e))?;
+        self.ema
+            .model
+            .clone()
+            .save_file(tmp.join("ema.bpk"))
+            .map_err(|e| io_err(&ctx("ema"), e))?;
+        self.optim.save(tmp.join("optim.bpk")).map_err(|e| io_err(&ctx("optimizer"), e))?;
+        fs::write(
+            tmp.join("state.txt"),
+            format!("step {}\nema_step {}\n", self.step, self.ema.step),
+        )
+        .map_err(|e| io_err(&ctx("state"), e))?;
+        self.config.save(tmp.join("trainer.json")).map_err(|e| io_err(&ctx("config"), e))?;
+        let _ = fs::remove_dir_all(&done);
+        fs::rename(&tmp, &done).map_err(|e| io_err(&ctx("rename"), e))?;
+        let latest_tmp = self.dir.join("latest.tmp");
+        fs::write(&latest_tmp, &name).map_err(|e| io_err(&ctx("latest"), e))?;
+        fs::rename(&latest_tmp, self.dir.join("latest")).map_err(|e| io_err(&ctx("latest"), e))?;
+        Ok(done)
+    }
+
+    /// Restores the latest checkpoint of `dir` into a trainer built like the saved one.
+    pub fn resume(mut self) -> crate::Result<Self> {
+        let latest = fs::read_to_string(self.dir.join("latest"))
+            .map_err(|e| io_err(&format!("{}/latest", self.dir.display()), e))?;
+        let ckpt = self.dir.join(latest.trim());
+        let ctx = |what: &str| format!("resuming from {}: {what}", ckpt.display());
+        let saved = TrainerConfig::load(ckpt.join("trainer.json"))
+            .map_err(|e| io_err(&ctx("trainer.json"), e))?;
+        if saved.to_string() != self.config.to_string() {
+            return Err(DiffusionError::Config {
+                what: ctx("trainer config"),
+                reason: format!("checkpoint has {saved}, this run {}", self.config),
+            });
+        }
+        let state =
+            fs::read_to_string(ckpt.join("state.txt")).map_err(|e| io_err(&ctx("state.txt"), e))?;
+        let field = |k: &str| -> crate::Result<usize> {
+            state
+                .lines()
+                .find_map(|l| l.strip_prefix(k).and_then(|v| v.trim().parse().ok()))
+                .ok_or_else(|| io_err(&ctx("state.txt"), format!("no '{k}' entry")))
+        };
+        let (step, ema_step) = (field("step ")?, field("ema_step ")?);
+        self.policy = self
+            .policy
+            .try_load_file(ckpt.join("model.bpk"))
+            .map_err(|e| io_err(&ctx("model.bpk (another model configuration?)"), e))?;
+        self.ema.model = self
+            .ema
+            .model
+            .clone()
+            .try_load_file(ckpt.join("ema.bpk"))
+            .map_err(|e| io_err(&ctx("ema.bpk"), e))?;
+        self.ema.step = ema_step;
+        self.optim =
+            self.optim.load(ckpt.join("optim.bpk")).map_err(|e| io_err(&ctx("optim.bpk"), e))?;
+        self.step = step;
+        Ok(self)
+    }
+}

@@ -9,11 +9,14 @@
 use burn::config::Config;
 use burn::module::Module;
 use burn::tensor::{Distribution, Tensor};
+use equi_core::se3::{ActionRepresentation, Pose, ACTION_DIM};
 use equi_nn::encoder::ImageEncoder;
 
 use crate::error::DiffusionError;
 use crate::normalizer::LinearNormalizer;
-use crate::scheduler::{DdpmScheduler, DdpmSchedulerConfig, PredictionType};
+use crate::scheduler::{
+    DdimScheduler, DdimSchedulerConfig, DdpmScheduler, DdpmSchedulerConfig, PredictionType,
+};
 use crate::unet::{ConditionalUnet1d, ConditionalUnet1dConfig};
 
 /// Configuration of a [`DiffusionPolicy`]; defaults are the paper's.
@@ -35,8 +38,24 @@ pub struct DiffusionPolicyConfig {
     pub n_action_steps: usize,
     /// The U-Net (its `input_dim` and `global_cond_dim` are set from the policy).
     pub unet: ConditionalUnet1dConfig,
-    /// The noise scheduler.
+    /// The noise scheduler (training, and DDPM sampling).
     pub scheduler: DdpmSchedulerConfig,
+    /// How chunks are sampled.
+    #[config(default = "Sampler::Ddpm")]
+    pub sampler: Sampler,
+    /// The action representation the actions are expressed in (the data pipeline encodes with
+    /// it; [`DiffusionPolicy::predict_absolute`] decodes back to absolute poses).
+    #[config(default = "ActionRepresentation::Relative")]
+    pub action_representation: ActionRepresentation,
+}
+
+/// The sampler used at inference.
+#[derive(Config, Debug, Copy, PartialEq)]
+pub enum Sampler {
+    /// DDPM over every inference timestep of the scheduler (100 in the paper).
+    Ddpm,
+    /// DDIM (eta 0) with this many steps, on the same noise schedule.
+    Ddim(usize),
 }
 
 /// A batch of observations.
@@ -61,6 +80,10 @@ pub struct DiffusionPolicy<E> {
     pub proprio_normalizer: LinearNormalizer,
     #[module(skip)]
     scheduler: DdpmScheduler,
+    #[module(skip)]
+    ddim: Option<DdimScheduler>,
+    #[module(skip)]
+    action_representation: ActionRepresentation,
     horizon: usize,
     n_obs_steps: usize,
     n_action_steps: usize,
@@ -111,12 +134,15 @@ impl DiffusionPolicyConfig {
             ..self.unet.clone()
         }
         .init(device)?;
+        let ddim = ddim_for(&self.scheduler, self.sampler)?;
         Ok(DiffusionPolicy {
             encoder,
             unet,
             action_normalizer,
             proprio_normalizer,
             scheduler: self.scheduler.init()?,
+            ddim,
+            action_representation: self.action_representation,
             horizon: self.horizon,
             n_obs_steps: self.n_obs_steps,
             n_action_steps: self.n_action_steps,
@@ -124,6 +150,25 @@ impl DiffusionPolicyConfig {
             proprio_dim: self.proprio_dim,
         })
     }
+}
+
+/// The DDIM scheduler of `sampler` on the DDPM configuration's noise schedule.
+fn ddim_for(s: &DdpmSchedulerConfig, sampler: Sampler) -> crate::Result<Option<DdimScheduler>> {
+    Ok(match sampler {
+        Sampler::Ddpm => None,
+        Sampler::Ddim(steps) => Some(
+            DdimSchedulerConfig::new()
+                .with_num_train_timesteps(s.num_train_timesteps)
+                .with_beta_start(s.beta_start)
+                .with_beta_end(s.beta_end)
+                .with_beta_schedule(s.beta_schedule)
+                .with_clip_sample(s.clip_sample)
+                .with_clip_sample_range(s.clip_sample_range)
+                .with_prediction_type(s.prediction_type)
+                .with_trained_betas(s.trained_betas.clone())
+                .init(steps)?,
+        ),
+    })
 }
 
 fn check_finite<const D: usize>(what: &str, t: &Tensor<D>) -> crate::Result<()> {
@@ -139,6 +184,12 @@ impl<E: ImageEncoder + Module> DiffusionPolicy<E> {
     /// The noise scheduler.
     pub fn scheduler(&self) -> &DdpmScheduler {
         &self.scheduler
+    }
+
+    /// The same policy sampling with another sampler (e.g. DDIM with 16 steps for speed).
+    pub fn with_sampler(mut self, sampler: Sampler) -> crate::Result<Self> {
+        self.ddim = ddim_for(self.scheduler.config(), sampler)?;
+        Ok(self)
     }
 
     /// The U-Net's global condition for an observation batch: `[B, n_obs * (F + P)]`.
@@ -220,11 +271,68 @@ impl<E: ImageEncoder + Module> DiffusionPolicy<E> {
             Distribution::Normal(0.0, 1.0),
             &device,
         );
-        for &t in self.scheduler.timesteps() {
-            let pred = self.unet.forward(x.clone(), &vec![t as f32; b], Some(cond.clone()))?;
-            x = self.scheduler.step(pred, t, x, None)?.prev_sample;
+        match &self.ddim {
+            None => {
+                for &t in self.scheduler.timesteps() {
+                    let pred =
+                        self.unet.forward(x.clone(), &vec![t as f32; b], Some(cond.clone()))?;
+                    x = self.scheduler.step(pred, t, x, None)?.prev_sample;
+                }
+            }
+            Some(ddim) => {
+                for &t in ddim.timesteps() {
+                    let pred =
+                        self.unet.forward(x.clone(), &vec![t as f32; b], Some(cond.clone()))?;
+                    x = ddim.step(pred, t, x, 0.0, None)?.prev_sample;
+                }
+            }
         }
         self.action_normalizer.unnormalize(x)
+    }
+
+    /// The executed chunk as absolute `[pos, rot6d, gripper]` actions, `[B, n_action_steps,
+    /// 10]` flat: the sampled horizon decoded with the policy's action representation at the
+    /// current gripper poses (one per batch element).
+    pub fn predict_absolute(
+        &self,
+        obs: &ObservationBatch,
+        currents: &[Pose],
+    ) -> crate::Result<Vec<f32>> {
+        self.decode_chunk(self.sample_horizon(obs)?, currents)
+    }
+
+    /// A sampled horizon `[B, horizon, 10]` (unnormalised, in the policy's representation)
+    /// decoded at the current poses into the absolute executed chunk `[B, n_action_steps, 10]`.
+    pub fn decode_chunk(&self, horizon: Tensor<3>, currents: &[Pose]) -> crate::Result<Vec<f32>> {
+        let [b, t, a] = horizon.dims();
+        if a != ACTION_DIM || t != self.horizon {
+            return Err(shape_err(
+                "decode_chunk",
+                format!(
+                    "horizon {:?}: needs [B, {}, {ACTION_DIM}] pose actions",
+                    horizon.dims(),
+                    self.horizon
+                ),
+            ));
+        }
+        if currents.len() != b {
+            return Err(shape_err(
+                "decode_chunk",
+                format!("{} current poses for a batch of {b}", currents.len()),
+            ));
+        }
+        let mut buf: Vec<f32> = horizon.into_data().try_to_vec().expect("float actions");
+        self.action_representation
+            .decode_batch(currents, &mut buf, self.horizon)
+            .map_err(|e| shape_err("predict_absolute", e.to_string()))?;
+        let start = self.n_obs_steps - 1;
+        let mut out = Vec::with_capacity(b * self.n_action_steps * ACTION_DIM);
+        for w in buf.chunks_exact(self.horizon * ACTION_DIM) {
+            out.extend_from_slice(
+                &w[start * ACTION_DIM..(start + self.n_action_steps) * ACTION_DIM],
+            );
+        }
+        Ok(out)
     }
 
     /// The executed action chunk `[B, n_action_steps, A]`.

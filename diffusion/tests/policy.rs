@@ -46,6 +46,25 @@ fn learns_both_modes_of_a_bimodal_action() {
     println!("modes: +1 {plus:.2}, -1 {minus:.2}, in between {middle:.3}");
     assert!((0.3..=0.7).contains(&plus) && (0.3..=0.7).contains(&minus), "+1 {plus}, -1 {minus}");
     assert!(middle < 0.05, "in between {middle}");
+    // DDIM with 10 steps on the same network keeps both modes.
+    let fast = eval.with_sampler(diffusion::policy::Sampler::Ddim(10)).unwrap();
+    let samples: Vec<f32> = fast
+        .predict_action(&obs(200, &Device::flex()))
+        .unwrap()
+        .narrow(1, 0, 1)
+        .into_data()
+        .try_to_vec()
+        .unwrap();
+    let frac = |f: &dyn Fn(f32) -> bool| {
+        samples.iter().filter(|&&v| f(v)).count() as f64 / samples.len() as f64
+    };
+    let (plus, minus, middle) =
+        (frac(&|v| v > 0.5), frac(&|v| v < -0.5), frac(&|v| v.abs() <= 0.5));
+    println!("DDIM-10 modes: +1 {plus:.2}, -1 {minus:.2}, in between {middle:.3}");
+    assert!(
+        (0.3..=0.7).contains(&plus) && (0.3..=0.7).contains(&minus) && middle < 0.05,
+        "DDIM: {plus} {minus} {middle}"
+    );
 }
 
 #[test]

@@ -17,7 +17,9 @@ use super::rotation::matrix_from_rot6d;
 use crate::error::{EquiError, Result};
 
 /// How target poses are turned into the policy's action vectors.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Default)]
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, Hash, Default, serde::Serialize, serde::Deserialize,
+)]
 pub enum ActionRepresentation {
     /// World-frame target poses.
     Absolute,

@@ -31,24 +31,14 @@ fn learns_both_modes_of_a_bimodal_action() {
         policy = optim.step(1e-3, policy, grads);
     }
     let eval = policy.valid();
-    let samples: Vec<f32> = eval
-        .predict_action(&obs(200, &Device::flex()))
-        .unwrap()
-        .narrow(1, 0, 1)
-        .into_data()
-        .try_to_vec()
-        .unwrap();
-    let frac = |f: &dyn Fn(f32) -> bool| {
-        samples.iter().filter(|&&v| f(v)).count() as f64 / samples.len() as f64
-    };
-    let (plus, minus, middle) =
-        (frac(&|v| v > 0.5), frac(&|v| v < -0.5), frac(&|v| v.abs() <= 0.5));
-    println!("modes: +1 {plus:.2}, -1 {minus:.2}, in between {middle:.3}");
-    assert!((0.3..=0.7).contains(&plus) && (0.3..=0.7).contains(&minus), "+1 {plus}, -1 {minus}");
-    assert!(middle < 0.05, "in between {middle}");
+    check_modes("DDPM-50", &eval);
     // DDIM with 10 steps on the same network keeps both modes.
-    let fast = eval.with_sampler(diffusion::policy::Sampler::Ddim(10)).unwrap();
-    let samples: Vec<f32> = fast
+    check_modes("DDIM-10", &eval.with_sampler(diffusion::policy::Sampler::Ddim(10)).unwrap());
+}
+
+/// 200 samples: each mode in 30-70%, under 5% in [-0.5, 0.5].
+fn check_modes(name: &str, policy: &diffusion::policy::DiffusionPolicy<common::Blind>) {
+    let samples: Vec<f32> = policy
         .predict_action(&obs(200, &Device::flex()))
         .unwrap()
         .narrow(1, 0, 1)
@@ -60,11 +50,12 @@ fn learns_both_modes_of_a_bimodal_action() {
     };
     let (plus, minus, middle) =
         (frac(&|v| v > 0.5), frac(&|v| v < -0.5), frac(&|v| v.abs() <= 0.5));
-    println!("DDIM-10 modes: +1 {plus:.2}, -1 {minus:.2}, in between {middle:.3}");
+    println!("{name} modes: +1 {plus:.2}, -1 {minus:.2}, in between {middle:.3}");
     assert!(
-        (0.3..=0.7).contains(&plus) && (0.3..=0.7).contains(&minus) && middle < 0.05,
-        "DDIM: {plus} {minus} {middle}"
+        (0.3..=0.7).contains(&plus) && (0.3..=0.7).contains(&minus),
+        "{name}: +1 {plus}, -1 {minus}"
     );
+    assert!(middle < 0.05, "{name}: in between {middle}");
 }
 
 #[test]

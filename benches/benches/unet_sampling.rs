@@ -1,0 +1,54 @@
+//! Sampling one action chunk (batch 1, horizon 16, 10-D actions) with the paper's two U-Nets:
+//! down_dims [512, 1024, 2048] with a 2066-D condition (Equi Enc; 307 M parameters in PyTorch)
+//! and [256, 512, 1024] with 530 (pretrained encoders), DDPM-100 and DDIM-16.
+//! PyTorch on the same 2-core machine: 10.1 s and 2.9 s for DDPM-100.
+
+use std::time::Duration;
+
+use burn::tensor::{Device, Distribution, Tensor};
+use criterion::{criterion_group, criterion_main, Criterion};
+use diffusion::scheduler::{DdimSchedulerConfig, DdpmSchedulerConfig};
+use diffusion::unet::ConditionalUnet1dConfig;
+
+fn bench(c: &mut Criterion) {
+    let dev = Device::flex();
+    let mut g = c.benchmark_group("unet_sampling_batch1");
+    g.sample_size(10).measurement_time(Duration::from_secs(30));
+    for (name, dims, cond) in [
+        ("512-1024-2048", vec![512, 1024, 2048], 2066),
+        ("256-512-1024", vec![256, 512, 1024], 530),
+    ] {
+        let unet = ConditionalUnet1dConfig::new(10)
+            .with_global_cond_dim(cond)
+            .with_down_dims(dims)
+            .init(&dev)
+            .unwrap();
+        let ddpm = DdpmSchedulerConfig::new().init().unwrap();
+        let ddim = DdimSchedulerConfig::new().init(16).unwrap();
+        let cond_t = Tensor::<2>::random([1, cond], Distribution::Default, &dev);
+        g.bench_function(format!("{name}_ddpm100"), |b| {
+            b.iter(|| {
+                let mut x = Tensor::<3>::random([1, 16, 10], Distribution::Normal(0.0, 1.0), &dev);
+                for &t in ddpm.timesteps() {
+                    let eps = unet.forward(x.clone(), &[t as f32], Some(cond_t.clone())).unwrap();
+                    x = ddpm.step(eps, t, x, None).unwrap().prev_sample;
+                }
+                x.into_data()
+            })
+        });
+        g.bench_function(format!("{name}_ddim16"), |b| {
+            b.iter(|| {
+                let mut x = Tensor::<3>::random([1, 16, 10], Distribution::Normal(0.0, 1.0), &dev);
+                for &t in ddim.timesteps() {
+                    let eps = unet.forward(x.clone(), &[t as f32], Some(cond_t.clone())).unwrap();
+                    x = ddim.step(eps, t, x, 0.0, None).unwrap().prev_sample;
+                }
+                x.into_data()
+            })
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

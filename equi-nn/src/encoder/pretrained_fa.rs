@@ -11,7 +11,7 @@ use burn::tensor::{Device, Distribution, Tensor, TensorData};
 use std::path::Path;
 
 use super::attention_pool::{AttentionPool2d, AttentionPool2dConfig};
-use super::resnet::{NormKind, ResNet, ResNetConfig};
+use super::resnet::{ResNet, ResNetConfig};
 use super::spatial_softmax::SpatialSoftmax;
 use super::{FeatureRepresentation, ImageEncoder};
 use crate::error::NnError;
@@ -111,12 +111,7 @@ impl PretrainedFaEncoderConfig {
                 self.crop_size, self.input_size
             )));
         }
-        let resnet = ResNetConfig::new()
-            .with_width(self.width)
-            .with_blocks(self.blocks)
-            .with_norm(NormKind::Group)
-            .with_num_classes(None)
-            .init(device)?;
+        let resnet = ResNetConfig::group_norm_trunk(self.width, self.blocks).init(device)?;
         let c = self.width << 3;
         let side = ResNet::trunk_size(self.crop_size);
         let (attention, keypoints) = match self.pooling {

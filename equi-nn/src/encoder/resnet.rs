@@ -152,6 +152,15 @@ pub struct ResNet {
 }
 
 impl ResNetConfig {
+    /// Diffusion Policy's trunk: GroupNorm, no `fc`, the given width and blocks.
+    pub fn group_norm_trunk(width: usize, blocks: [usize; 4]) -> Self {
+        Self::new()
+            .with_width(width)
+            .with_blocks(blocks)
+            .with_norm(NormKind::Group)
+            .with_num_classes(None)
+    }
+
     /// Builds the network.
     pub fn init(&self, device: &Device) -> crate::Result<ResNet> {
         if self.width == 0 || self.blocks.contains(&0) || self.in_channels == 0 {

@@ -8,7 +8,7 @@ use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
 use burn::tensor::{Device, Tensor};
 
-use super::resnet::{NormKind, ResNet, ResNetConfig};
+use super::resnet::{ResNet, ResNetConfig};
 use super::spatial_softmax::SpatialSoftmax;
 use super::{FeatureRepresentation, ImageEncoder};
 use crate::error::NnError;
@@ -58,12 +58,8 @@ impl ResNetCnnEncoderConfig {
                 ),
             });
         }
-        let resnet = ResNetConfig::new()
+        let resnet = ResNetConfig::group_norm_trunk(self.width, self.blocks)
             .with_in_channels(self.in_channels)
-            .with_width(self.width)
-            .with_blocks(self.blocks)
-            .with_norm(NormKind::Group)
-            .with_num_classes(None)
             .init(device)?;
         let c = self.width << 3;
         Ok(ResNetCnnEncoder {

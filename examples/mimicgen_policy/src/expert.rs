@@ -1,0 +1,206 @@
+//! Scripted experts: waypoint scripts (approach, align yaw, descend, close, lift, move, place,
+//! release) that move a target pose, the "carrot", at bounded speed; the carrot is the
+//! absolute action. Each demonstration draws its own speeds and offsets.
+//!
+//! Every waypoint is computed in the frame of a cube or of the gripper, and the per-demo
+//! offsets are drawn in those frames, so the expert commutes with planar rigid transforms of the
+//! world. The grasp yaw is the cube face pair closest to the gripper's current yaw.
+
+use nalgebra::{Vector2, Vector3};
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+
+use crate::sim::world::{gripper_pose, rot2, wrap_angle, wrap_quarter, World};
+use crate::sim::{Task, TaskKind};
+use equi_core::se3::Pose;
+
+/// Per-demonstration randomisation.
+#[derive(Clone, Debug)]
+struct Style {
+    fast: f64,
+    slow: f64,
+    turn: f64,
+    hover: f64,
+    carry: f64,
+    grasp_offset: Vector2<f64>,
+    grasp_height: f64,
+    place_offset: Vector2<f64>,
+    close_steps: usize,
+    release_steps: usize,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Stage {
+    Approach(usize),
+    Descend(usize),
+    Close,
+    Lift,
+    Raise,
+    MoveOver(usize),
+    Lower(usize),
+    Release,
+    Retreat,
+    Done,
+}
+
+/// A scripted expert for one episode.
+#[derive(Clone, Debug)]
+pub struct Expert {
+    style: Style,
+    plan: Vec<Stage>,
+    stage: usize,
+    carrot: Vector3<f64>,
+    yaw: f64,
+    grip: f64,
+    waypoint: Option<(Vector3<f64>, f64)>,
+    waited: usize,
+}
+
+impl Expert {
+    /// The expert for `task` starting at `world`, with its style drawn from `seed`.
+    pub fn new(task: &Task, world: &World, seed: u64) -> Self {
+        let mut rng = StdRng::seed_from_u64(seed ^ 0xe4_9e_27);
+        let speed = rng.random_range(0.75..1.0);
+        let mut jitter = |m: f64| Vector2::new(rng.random_range(-m..m), rng.random_range(-m..m));
+        let grasp_offset = jitter(0.004);
+        let place_offset = jitter(0.004);
+        let style = Style {
+            fast: 0.032 * speed,
+            slow: 0.014 * speed,
+            turn: 0.2 * speed,
+            hover: rng.random_range(0.06..0.09),
+            carry: rng.random_range(0.15..0.17),
+            grasp_offset,
+            grasp_height: rng.random_range(-0.004..0.004),
+            place_offset,
+            close_steps: rng.random_range(3..=5),
+            release_steps: rng.random_range(2..=3),
+        };
+        use Stage::*;
+        let pick = |c| [Approach(c), Descend(c), Close, Lift];
+        let place = |b| [MoveOver(b), Lower(b), Release, Retreat];
+        let mut plan: Vec<Stage> = match task.kind {
+            TaskKind::Lift => vec![Approach(0), Descend(0), Close, Raise],
+            TaskKind::Stack => [pick(0), place(1)].concat(),
+            TaskKind::StackThree => [pick(0), place(1), pick(2), place(0)].concat(),
+        };
+        plan.push(Done);
+        Self {
+            style,
+            plan,
+            stage: 0,
+            carrot: world.gripper.pos,
+            yaw: world.gripper.yaw,
+            grip: -1.0,
+            waypoint: None,
+            waited: 0,
+        }
+    }
+
+    /// Whether the script has finished.
+    pub fn done(&self) -> bool {
+        self.plan[self.stage] == Stage::Done
+    }
+
+    /// The next absolute action: target pose and gripper command (-1 open, 1 close).
+    pub fn act(&mut self, world: &World) -> (Pose, f64) {
+        loop {
+            let stage = self.plan[self.stage];
+            if self.waypoint.is_none() {
+                self.waypoint = Some(self.waypoint_of(stage, world));
+                self.waited = 0;
+            }
+            let (goal, goal_yaw) = self.waypoint.expect("set above");
+            let speed = match stage {
+                Stage::Descend(_) | Stage::Lower(_) => self.style.slow,
+                _ => self.style.fast,
+            };
+            let reached = self.advance(goal, goal_yaw, speed);
+            match stage {
+                Stage::Close => self.grip = 1.0,
+                Stage::Release => self.grip = -1.0,
+                _ => {}
+            }
+            let settled = match stage {
+                Stage::Close => self.waited >= self.style.close_steps,
+                Stage::Release => self.waited >= self.style.release_steps,
+                Stage::Done => false,
+                _ => {
+                    reached
+                        && ((world.gripper.pos - self.carrot).norm() < 0.002
+                            && wrap_angle(world.gripper.yaw - self.yaw).abs() < 0.01
+                            || self.waited >= 6)
+                }
+            };
+            if settled {
+                self.stage += 1;
+                self.waypoint = None;
+                continue;
+            }
+            if reached {
+                self.waited += 1;
+            }
+            return (gripper_pose(self.carrot, self.yaw), self.grip);
+        }
+    }
+
+    /// Moves the carrot towards the waypoint by at most `speed`; true once there.
+    fn advance(&mut self, goal: Vector3<f64>, goal_yaw: f64, speed: f64) -> bool {
+        let d = goal - self.carrot;
+        let n = d.norm();
+        self.carrot = if n > speed { self.carrot + d * (speed / n) } else { goal };
+        let dy = wrap_angle(goal_yaw - self.yaw);
+        self.yaw = wrap_angle(self.yaw + dy.clamp(-self.style.turn, self.style.turn));
+        n <= speed && dy.abs() <= self.style.turn
+    }
+
+    /// The direction from the carrot to `goal` (the gripper's yaw when they coincide): the
+    /// frame the per-demo offsets are drawn in, so that they turn with the scene both under
+    /// planar transforms of the world and under rotations about the gripper.
+    fn heading(&self, goal: Vector2<f64>) -> f64 {
+        let d = goal - self.carrot.xy();
+        if d.norm() < 1e-6 {
+            self.yaw
+        } else {
+            d.y.atan2(d.x)
+        }
+    }
+
+    fn waypoint_of(&self, stage: Stage, world: &World) -> (Vector3<f64>, f64) {
+        let s = &self.style;
+        let here = (self.carrot, self.yaw);
+        let lifted = |xy: Vector2<f64>, z: f64| Vector3::new(xy.x, xy.y, z);
+        match stage {
+            Stage::Approach(c) => {
+                let cube = &world.cubes[c];
+                let yaw = wrap_angle(self.yaw + wrap_quarter(cube.yaw - self.yaw));
+                let xy = cube.pos.xy() + rot2(self.heading(cube.pos.xy()), s.grasp_offset);
+                (lifted(xy, cube.top() + s.hover), yaw)
+            }
+            Stage::Descend(c) => {
+                let cube = &world.cubes[c];
+                (lifted(self.carrot.xy(), cube.pos.z + s.grasp_height), self.yaw)
+            }
+            Stage::Lift => (lifted(self.carrot.xy(), s.carry), self.yaw),
+            Stage::Raise => {
+                let z = world.grasp.map_or(s.carry, |g| world.cubes[g.cube].pos.z + g.drop + 0.14);
+                (lifted(self.carrot.xy(), z), self.yaw)
+            }
+            Stage::MoveOver(b) => {
+                let base = &world.cubes[b];
+                let offset = world.grasp.map_or(Vector2::zeros(), |g| g.offset);
+                let xy = base.pos.xy() + rot2(self.heading(base.pos.xy()), s.place_offset)
+                    - rot2(self.yaw, offset);
+                (lifted(xy, self.carrot.z), self.yaw)
+            }
+            Stage::Lower(b) => {
+                let base = &world.cubes[b];
+                let (half, drop) =
+                    world.grasp.map_or((0.025, 0.0), |g| (world.cubes[g.cube].size / 2.0, g.drop));
+                (lifted(self.carrot.xy(), base.top() + half + drop + 0.006), self.yaw)
+            }
+            Stage::Retreat => (self.carrot + Vector3::new(0.0, 0.0, 0.06), self.yaw),
+            Stage::Close | Stage::Release | Stage::Done => here,
+        }
+    }
+}

@@ -1,0 +1,73 @@
+//! Pinhole cameras: the eye-in-hand camera on the gripper and a fixed external camera.
+//!
+//! Camera frames follow OpenCV: z forward, x right, y down. A pixel `(row, col)` of a `W x W`
+//! image has its centre on the ray `(u / f, v / f, 1)` with `u = col + 1/2 - W/2`,
+//! `v = row + 1/2 - W/2` and `f = (W/2) / tan(fov/2)`. The grid is symmetric about the optical
+//! axis, so turning the scene by 90 degrees about that axis permutes the pixels exactly.
+
+use equi_core::se3::Pose;
+use nalgebra::{Point3, Translation3, UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+use crate::sim::World;
+
+/// Image size and field of view of a camera.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CameraConfig {
+    /// Width and height in pixels (square images).
+    pub resolution: usize,
+    /// Full field of view across the image (degrees).
+    pub fov_deg: f64,
+}
+
+impl CameraConfig {
+    /// Checks the resolution and field of view.
+    pub fn validate(&self, what: &str) -> Result<()> {
+        if self.resolution < 8 || self.resolution > 1024 {
+            return Err(Error::Invalid(format!(
+                "{what} camera: resolution {} outside 8..=1024",
+                self.resolution
+            )));
+        }
+        if !(self.fov_deg > 1.0 && self.fov_deg < 170.0) {
+            return Err(Error::Invalid(format!(
+                "{what} camera: field of view {} degrees outside (1, 170)",
+                self.fov_deg
+            )));
+        }
+        Ok(())
+    }
+
+    /// Focal length in pixels.
+    pub fn focal(&self) -> f64 {
+        self.resolution as f64 / 2.0 / (self.fov_deg.to_radians() / 2.0).tan()
+    }
+}
+
+/// Height of the eye-in-hand camera above the TCP, on the approach axis (m).
+pub const EYE_IN_HAND_OFFSET: f64 = 0.1;
+
+/// The eye-in-hand camera's pose: the gripper frame moved back along its approach axis. Image
+/// right is the finger axis; seen from above at yaw 0, image right is world x and image up is
+/// world y.
+pub fn eye_in_hand_pose(world: &World) -> Pose {
+    world.gripper.pose()
+        * Pose::new(Vector3::new(0.0, 0.0, -EYE_IN_HAND_OFFSET), UnitQuaternion::identity())
+}
+
+/// The fixed external camera (in front of the table, looking at its centre, like robomimic's
+/// agentview).
+pub fn external_pose() -> Pose {
+    look_at(Point3::new(0.0, -0.62, 0.52), Point3::new(0.0, 0.0, 0.04))
+}
+
+/// A camera at `eye` looking at `target` with image up close to world z.
+pub fn look_at(eye: Point3<f64>, target: Point3<f64>) -> Pose {
+    let z = (target - eye).normalize();
+    let x = z.cross(&Vector3::z()).normalize();
+    let y = z.cross(&x);
+    let m = nalgebra::Matrix3::from_columns(&[x, y, z]);
+    let r = UnitQuaternion::from_matrix(&m);
+    Pose { iso: nalgebra::Isometry3::from_parts(Translation3::from(eye.coords), r) }
+}

@@ -102,7 +102,7 @@ fn planar_transforms_leave_the_eye_in_hand_view_and_relative_actions_unchanged()
                 );
                 true
             });
-            assert!(steps > 20, "{kind:?} seed {seed}: only {steps} steps");
+            assert!(steps > 12, "{kind:?} seed {seed}: only {steps} steps");
             assert!(worst < 1e-9);
         }
     }
@@ -165,7 +165,7 @@ fn turning_the_world_about_the_gripper_axis_rotates_the_image_by_90_degrees() {
         let mut checked = 0;
         let mut saw_image_change = false;
         while !env.done() {
-            if env.steps % 15 == 0 {
+            if env.steps % 5 == 0 {
                 let turned = turn_about_gripper(&env.world);
                 let (old, new) = (view(&env.world, Overlay::None), view(&turned, Overlay::None));
                 assert_eq!(

@@ -158,4 +158,27 @@ mod tests {
         assert_eq!(s.window(first_of_second), (1, vec![0, 0, 1, 1]));
         assert_eq!(s.len(), 5 + 2);
     }
+
+    proptest::proptest! {
+        #[test]
+        fn every_window_is_a_clamped_run_of_horizon_steps(
+            lengths in proptest::collection::vec(1usize..30, 1..5),
+            horizon in 1usize..16,
+            pad_before in 0usize..3,
+            pad_after in 0usize..8,
+        ) {
+            let s = SequenceSampler::new(&lengths, horizon, pad_before, pad_after);
+            let expect: usize = lengths
+                .iter()
+                .map(|&l| (l as isize - horizon as isize + (pad_before + pad_after) as isize + 1).max(0) as usize)
+                .sum();
+            proptest::prop_assert_eq!(s.len(), expect);
+            for i in 0..s.len() {
+                let (k, steps) = s.window(i);
+                proptest::prop_assert_eq!(steps.len(), horizon);
+                proptest::prop_assert!(steps.iter().all(|&t| t < lengths[k]));
+                proptest::prop_assert!(steps.windows(2).all(|w| w[1] == w[0] || w[1] == w[0] + 1));
+            }
+        }
+    }
 }

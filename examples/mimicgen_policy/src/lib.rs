@@ -1,12 +1,19 @@
 //! The flagship example as a library: the built-in tabletop simulator ([`sim`]) with its
-//! software cameras ([`render`]) and scripted experts ([`expert`]), and robomimic/MimicGen HDF5
-//! datasets ([`dataset`]).
+//! software cameras ([`render`]) and scripted experts ([`expert`]), robomimic/MimicGen HDF5
+//! datasets ([`dataset`]), the symmetric diffusion policy ([`policy`], [`config`]), its
+//! training ([`train`]) and closed-loop evaluation ([`eval`]), and the report ([`report`]);
+//! [`pipeline`] ties them into the CLI's commands.
 
+pub mod config;
 pub mod dataset;
 pub mod error;
+pub mod eval;
 pub mod expert;
+pub mod pipeline;
+pub mod policy;
 pub mod render;
 pub mod report;
 pub mod sim;
+pub mod train;
 
 pub use error::{Error, Result};

@@ -1,133 +1,352 @@
-//! mimicgen_policy: the flagship program of equi.
-//!
-//! Training and closed-loop evaluation land with the simulator, dataset and policy issues.
-//! What runs today: `mimicgen_policy inspect [N]` reports the steerable bases and parameter
-//! count of the paper's C_N equivariant encoder (DESIGN.md section 6), computed from equi-core.
+//! mimicgen_policy: generate expert demonstrations in the built-in simulator (or read a
+//! robomimic/MimicGen HDF5 file), train a symmetric diffusion policy, evaluate it in closed
+//! loop and write a report. With no arguments: `run` with the CPU preset on Stack D1.
 
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
-use equi_core::basis::{BasisConfig, KernelBasis};
-use equi_core::{Group, Representation};
+use clap::{Args, Parser, Subcommand};
+use mimicgen_policy::config::{
+    ActionKind, DeviceKind, EncoderKind, ObservationKind, Preset, ProprioKind, RunConfig,
+    SamplerKind,
+};
+use mimicgen_policy::dataset::generate::expert_success_rate;
+use mimicgen_policy::dataset::{hdf5, ActionFormat, ArrayData};
+use mimicgen_policy::error::{Error, Result};
+use mimicgen_policy::pipeline;
+use mimicgen_policy::sim::{EnvConfig, Level, Task, TaskKind};
 
-/// One R2Conv of the paper's encoder: input fields, output fields, kernel size, bias.
-struct Conv {
-    name: String,
-    fields_in: usize,
-    fields_out: usize,
-    kernel: usize,
-    trivial_in: bool,
-    bias: bool,
+#[derive(Parser)]
+#[command(
+    name = "mimicgen_policy",
+    about = "Train and evaluate a symmetric diffusion policy (equi)"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Option<Command>,
 }
 
-/// The R2Convs of the paper's encoder (stem k5 3 -> 8, residual blocks 8-16-32-64, head k3 -> 128).
-fn encoder_convs() -> Vec<Conv> {
-    let conv = |name: String, i, o, k, bias| Conv {
-        name,
-        fields_in: i,
-        fields_out: o,
-        kernel: k,
-        trivial_in: false,
-        bias,
-    };
-    let mut convs = vec![Conv {
-        name: "stem".into(),
-        fields_in: 3,
-        fields_out: 8,
-        kernel: 5,
-        trivial_in: true,
-        bias: true,
-    }];
-    let mut width = 8;
-    for (stage, out) in [8, 16, 32, 64].into_iter().enumerate() {
-        for block in 0..2 {
-            let name = format!("stage{stage}.block{block}");
-            convs.push(conv(format!("{name}.conv1"), width, out, 3, true));
-            convs.push(conv(format!("{name}.conv2"), out, out, 3, true));
-            if width != out {
-                convs.push(conv(format!("{name}.skip"), width, out, 1, false));
+#[derive(Subcommand)]
+enum Command {
+    /// Generate, train, evaluate and write the report (the default).
+    Run(RunArgs),
+    /// Generate expert demonstrations into an HDF5 file.
+    Generate {
+        #[command(flatten)]
+        opts: Options,
+        /// Output file.
+        #[arg(long, default_value = "demos.hdf5")]
+        output: PathBuf,
+    },
+    /// Train (and evaluate at the configured steps) into --out from --dataset or generated demos.
+    Train(RunArgs),
+    /// Evaluate a checkpoint (a step-N folder, or a run folder's latest) in closed loop.
+    Eval {
+        /// Checkpoint or run folder.
+        checkpoint: PathBuf,
+        /// Episodes (default: the checkpoint's).
+        #[arg(long)]
+        episodes: Option<usize>,
+        /// Backend to run on (may differ from training).
+        #[arg(long, value_enum, default_value = "flex")]
+        device: DeviceKind,
+    },
+    /// Summarise a robomimic/MimicGen HDF5 file.
+    Inspect {
+        /// The file.
+        path: PathBuf,
+    },
+    /// Scripted-expert success over seeded episodes, per task and level.
+    Experts {
+        /// Episodes per task and level.
+        #[arg(long, default_value_t = 200)]
+        episodes: u64,
+    },
+    /// Run a grid of methods over seeds (resumable) and write the paper-style table and chart.
+    Sweep {
+        #[command(flatten)]
+        opts: Options,
+        /// Methods as ACTIONS:ENCODER[:OBSERVATION], e.g. rel:equi abs:cnn rel:cnn.
+        #[arg(long, num_args = 1.., default_values_t = ["rel:equi".to_string(), "abs:cnn".to_string(), "rel:cnn".to_string()])]
+        methods: Vec<String>,
+        /// Seeds per method.
+        #[arg(long, default_value_t = 3)]
+        seeds: u64,
+        /// Sweep folder.
+        #[arg(long, default_value = "runs/sweep")]
+        out: PathBuf,
+    },
+}
+
+#[derive(Args)]
+struct RunArgs {
+    #[command(flatten)]
+    opts: Options,
+    /// Train on this robomimic/MimicGen HDF5 file instead of generated demos (offline metrics).
+    #[arg(long)]
+    dataset: Option<PathBuf>,
+    /// Report folder.
+    #[arg(long, default_value = "runs/default")]
+    out: PathBuf,
+    /// No progress bars.
+    #[arg(long)]
+    quiet: bool,
+}
+
+/// The study's choices; unset values come from the preset.
+#[derive(Args, Clone)]
+struct Options {
+    /// Hyper-parameter preset.
+    #[arg(long, value_enum, default_value = "cpu")]
+    preset: Preset,
+    /// Task: lift, stack, stack_three.
+    #[arg(long, value_parser = parse_task)]
+    task: Option<TaskKind>,
+    /// Level: D0 or D1.
+    #[arg(long, value_parser = parse_level)]
+    level: Option<Level>,
+    /// Demonstrations to generate.
+    #[arg(long)]
+    demos: Option<usize>,
+    /// Seed.
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Image encoder.
+    #[arg(long, value_enum)]
+    encoder: Option<EncoderKind>,
+    /// Action representation.
+    #[arg(long, value_enum)]
+    actions: Option<ActionKind>,
+    /// Cameras.
+    #[arg(long, value_enum)]
+    observation: Option<ObservationKind>,
+    /// Proprioception frame.
+    #[arg(long, value_enum)]
+    proprio: Option<ProprioKind>,
+    /// N of C_N (1, 2, 4, 8, 16).
+    #[arg(long)]
+    group_order: Option<usize>,
+    /// Backend.
+    #[arg(long, value_enum)]
+    device: Option<DeviceKind>,
+    /// Sampler at evaluation.
+    #[arg(long, value_enum)]
+    sampler: Option<SamplerKind>,
+    /// DDIM steps.
+    #[arg(long)]
+    ddim_steps: Option<usize>,
+    /// Training steps.
+    #[arg(long)]
+    steps: Option<usize>,
+    /// Batch size.
+    #[arg(long)]
+    batch_size: Option<usize>,
+    /// Evaluation episodes.
+    #[arg(long)]
+    eval_episodes: Option<usize>,
+    /// Evaluate every this many steps (0: only at the end).
+    #[arg(long)]
+    eval_every: Option<usize>,
+    /// U-Net widths, e.g. 64,128,256.
+    #[arg(long, value_delimiter = ',')]
+    down_dims: Option<Vec<usize>>,
+}
+
+fn parse_task(s: &str) -> std::result::Result<TaskKind, String> {
+    s.parse().map_err(|e: Error| e.to_string())
+}
+
+fn parse_level(s: &str) -> std::result::Result<Level, String> {
+    s.parse().map_err(|e: Error| e.to_string())
+}
+
+impl Options {
+    fn config(&self) -> Result<RunConfig> {
+        let mut c = RunConfig::preset(self.preset);
+        macro_rules! set {
+            ($($f:ident),*) => { $( if let Some(v) = self.$f.clone() { c.$f = v; } )* };
+        }
+        set!(
+            demos,
+            seed,
+            encoder,
+            actions,
+            observation,
+            proprio,
+            group_order,
+            device,
+            sampler,
+            ddim_steps,
+            steps,
+            batch_size,
+            eval_episodes,
+            eval_every,
+            down_dims
+        );
+        if let Some(k) = self.task {
+            c.task.kind = k;
+        }
+        if let Some(l) = self.level {
+            c.task.level = l;
+        }
+        c.validate()?;
+        Ok(c)
+    }
+}
+
+fn inspect(path: &Path) -> Result<()> {
+    let ds = hdf5::read(path)?;
+    let lengths: Vec<usize> = ds.demos.iter().map(|d| d.len()).collect();
+    println!("{}", path.display());
+    println!("  env: {}", ds.env_args["env_name"].as_str().unwrap_or("(no env_args)"));
+    println!(
+        "  demos: {}, steps: {} (length min {}, mean {:.1}, max {})",
+        lengths.len(),
+        ds.total(),
+        lengths.iter().min().unwrap_or(&0),
+        ds.total() as f64 / lengths.len().max(1) as f64,
+        lengths.iter().max().unwrap_or(&0)
+    );
+    for (k, v) in &ds.masks {
+        println!("  mask/{k}: {} demos", v.len());
+    }
+    let first = &ds.demos[0];
+    println!(
+        "  actions: {:?} {} ({:?})",
+        first.actions.shape[1..].to_vec(),
+        first.actions.dtype(),
+        ActionFormat::detect(&ds)
+    );
+    for (k, a) in &first.obs {
+        println!("  obs/{k}: {:?} {}", a.shape[1..].to_vec(), a.dtype());
+    }
+    let dim = first.actions.row();
+    let mut rows: Vec<Vec<f64>> = vec![vec![]; dim];
+    for d in &ds.demos {
+        if let ArrayData::F64(v) = &d.actions.data {
+            for (i, x) in v.iter().enumerate() {
+                rows[i % dim].push(*x);
             }
-            width = out;
         }
     }
-    convs.push(conv("head".into(), 64, 128, 3, true));
-    convs
+    println!("  action statistics (per dimension: min / mean / max / std):");
+    for (i, r) in rows.iter().enumerate() {
+        let n = r.len().max(1) as f64;
+        let mean = r.iter().sum::<f64>() / n;
+        let std = (r.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n).sqrt();
+        let (lo, hi) =
+            r.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
+        println!("    [{i}] {lo:+.4} / {mean:+.4} / {hi:+.4} / {std:.4}");
+    }
+    Ok(())
 }
 
-/// Learnable parameters of each conv: fields_out * fields_in * basis dim (+ one bias per
-/// output regular field, its single trivial irrep).
-fn encoder_parameters(group: Group) -> equi_core::Result<Vec<(String, usize, usize)>> {
-    let cfg = BasisConfig::default();
-    let reg = Representation::regular(group);
-    let triv = Representation::trivial(group);
-    encoder_convs()
-        .into_iter()
-        .map(|c| {
-            let rep_in = if c.trivial_in { &triv } else { &reg };
-            let basis = KernelBasis::r2(rep_in, &reg, c.kernel, &cfg)?;
-            let bias = if c.bias { c.fields_out * reg.bias_expansion().ncols() } else { 0 };
-            Ok((c.name, basis.dim(), c.fields_out * c.fields_in * basis.dim() + bias))
-        })
-        .collect()
+fn experts(episodes: u64) {
+    println!("scripted expert success over {episodes} seeded episodes");
+    println!("| task | D0 | D1 |\n|---|---|---|");
+    for kind in [TaskKind::Lift, TaskKind::Stack, TaskKind::StackThree] {
+        let rate = |level| {
+            let (ok, n) =
+                expert_success_rate(EnvConfig::new(Task { kind, level }, 84), 0..episodes);
+            format!("{ok}/{n} ({:.1}%)", 100.0 * ok as f64 / n as f64)
+        };
+        println!("| {kind} | {} | {} |", rate(Level::D0), rate(Level::D1));
+    }
+}
+
+fn print_summary(s: &mimicgen_policy::report::summary::Summary, dir: &Path) {
+    println!(
+        "{} on {}: success {}/{} ({:.1}%, 95% CI [{:.1}, {:.1}]), train {:.0} s, eval {:.0} s, chunk latency {:.1} ms, wall {:.0} s; report in {}",
+        s.method,
+        s.task,
+        s.successes,
+        s.episodes,
+        100.0 * s.success_rate,
+        100.0 * s.success_ci95.0,
+        100.0 * s.success_ci95.1,
+        s.train_seconds,
+        s.eval_seconds,
+        1000.0 * s.chunk_latency_seconds,
+        s.wall_seconds,
+        dir.display()
+    );
+}
+
+fn main_result(cli: Cli) -> Result<()> {
+    let command = cli.command.unwrap_or(Command::Run(RunArgs {
+        opts: Options::parse_from_defaults(),
+        dataset: None,
+        out: "runs/default".into(),
+        quiet: false,
+    }));
+    match command {
+        Command::Run(a) | Command::Train(a) => {
+            let config = a.opts.config()?;
+            let s = pipeline::run(&config, a.dataset.as_deref(), &a.out, !a.quiet)?;
+            print_summary(&s, &a.out);
+        }
+        Command::Generate { opts, output } => {
+            let config = opts.config()?;
+            if output.exists() {
+                return Err(Error::Invalid(format!(
+                    "{} exists; nothing was overwritten",
+                    output.display()
+                )));
+            }
+            let secs = pipeline::generate_demos(&config, &output, true)?;
+            println!(
+                "{} demos of {} in {secs:.1} s -> {}",
+                config.demos,
+                config.task,
+                output.display()
+            );
+        }
+        Command::Eval { checkpoint, episodes, device } => {
+            let ckpt = pipeline::resolve_checkpoint(&checkpoint)?;
+            let (config, r, latency) = pipeline::eval_checkpoint(&ckpt, episodes, device, true)?;
+            let (lo, hi) =
+                mimicgen_policy::report::summary::wilson_95(r.success_count(), r.successes.len());
+            println!(
+                "{} on {} ({}): success {}/{} ({:.1}%, 95% CI [{:.1}, {:.1}]), chunk latency {:.1} ms",
+                config.method(),
+                config.task,
+                ckpt.display(),
+                r.success_count(),
+                r.successes.len(),
+                100.0 * r.success_rate(),
+                100.0 * lo,
+                100.0 * hi,
+                1000.0 * latency
+            );
+        }
+        Command::Inspect { path } => inspect(&path)?,
+        Command::Experts { episodes } => experts(episodes),
+        Command::Sweep { opts, methods, seeds, out } => {
+            let base = opts.config()?;
+            mimicgen_policy::pipeline::sweep(&base, &methods, seeds, &out)?;
+        }
+    }
+    Ok(())
+}
+
+impl Options {
+    fn parse_from_defaults() -> Self {
+        #[derive(Parser)]
+        struct Defaults {
+            #[command(flatten)]
+            opts: Options,
+        }
+        Defaults::parse_from(["mimicgen_policy"]).opts
+    }
 }
 
 fn main() -> ExitCode {
-    let args: Vec<String> = std::env::args().skip(1).collect();
-    match args.first().map(String::as_str) {
-        Some("inspect") => {
-            let n = match args.get(1).map(|s| s.parse::<usize>()) {
-                None => 8,
-                Some(Ok(n)) => n,
-                Some(Err(_)) => {
-                    eprintln!("error: group order '{}' is not a number", args[1]);
-                    return ExitCode::from(2);
-                }
-            };
-            let group = match Group::cyclic(n) {
-                Ok(g) => g,
-                Err(e) => {
-                    eprintln!("error: {e}");
-                    return ExitCode::from(2);
-                }
-            };
-            let start = std::time::Instant::now();
-            let rows = match encoder_parameters(group) {
-                Ok(r) => r,
-                Err(e) => {
-                    eprintln!("error: {e}");
-                    return ExitCode::from(1);
-                }
-            };
-            println!(
-                "paper equivariant encoder on {group} (regular fields), bases built in {:.1} ms",
-                start.elapsed().as_secs_f64() * 1e3
-            );
-            println!("{:<22} {:>10} {:>12}", "layer", "basis dim", "parameters");
-            for (name, dim, params) in &rows {
-                println!("{name:<22} {dim:>10} {params:>12}");
-            }
-            println!("{:<22} {:>10} {:>12}", "total", "", rows.iter().map(|r| r.2).sum::<usize>());
-            ExitCode::SUCCESS
+    let cli = Cli::parse();
+    match main_result(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::FAILURE
         }
-        _ => {
-            eprintln!(
-                "usage: mimicgen_policy inspect [N]\n\n  inspect [N]  basis sizes and parameter count of the paper's C_N \
-                 equivariant encoder (default N = 8)\n\ntrain / eval / run are not built yet: they arrive with the \
-                 simulator, dataset and policy issues."
-            );
-            ExitCode::from(2)
-        }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn paper_encoder_has_escnn_parameter_count() {
-        let rows = encoder_parameters(Group::cyclic(8).unwrap()).unwrap();
-        assert_eq!(rows.iter().map(|r| r.2).sum::<usize>(), 1_331_056);
-        assert_eq!(rows[0].1, 11);
-        assert_eq!(rows.len(), 1 + 16 + 3 + 1);
     }
 }

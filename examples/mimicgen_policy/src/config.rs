@@ -1,0 +1,347 @@
+//! The run configuration: every choice of the paper's study (encoder, action representation,
+//! observation, proprioception, group order), the task, and the training and evaluation
+//! budget, with the `cpu` and `paper` presets. It is saved next to every checkpoint, so a
+//! checkpoint alone rebuilds its policy.
+
+use std::path::Path;
+
+use clap::ValueEnum;
+use equi_core::se3::{ActionRepresentation, ProprioRepresentation};
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+use crate::sim::{EnvConfig, Level, Task, TaskKind};
+
+/// The image encoder.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum EncoderKind {
+    /// Diffusion Policy's ResNet-18 (GroupNorm) + SpatialSoftmax, no symmetry.
+    Cnn,
+    /// The paper's C_N-equivariant ResNet (regular fields out).
+    Equi,
+}
+
+/// The action representation the policy predicts.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum ActionKind {
+    /// Absolute target poses in the world frame.
+    Abs,
+    /// Relative trajectory: every pose in the current gripper frame.
+    Rel,
+    /// Delta: each pose relative to the previous one.
+    Delta,
+}
+
+impl ActionKind {
+    /// The equi-core representation.
+    pub fn representation(self) -> ActionRepresentation {
+        match self {
+            Self::Abs => ActionRepresentation::Absolute,
+            Self::Rel => ActionRepresentation::Relative,
+            Self::Delta => ActionRepresentation::Delta,
+        }
+    }
+}
+
+/// Cameras the policy sees.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum ObservationKind {
+    /// The eye-in-hand camera only.
+    #[value(name = "in-hand")]
+    InHand,
+    /// Eye-in-hand and external cameras, stacked as channels.
+    #[value(name = "in-hand+external")]
+    InHandExternal,
+}
+
+/// Proprioception frame.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum ProprioKind {
+    /// World-frame position and quaternion (the paper's code).
+    World,
+    /// Past poses in the current gripper frame (UMI).
+    GripperRelative,
+}
+
+impl ProprioKind {
+    /// The equi-core representation.
+    pub fn representation(self) -> ProprioRepresentation {
+        match self {
+            Self::World => ProprioRepresentation::World,
+            Self::GripperRelative => ProprioRepresentation::GripperRelative,
+        }
+    }
+}
+
+/// The backend.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum DeviceKind {
+    /// burn's pure-Rust CPU backend.
+    Flex,
+    /// The ndarray CPU backend.
+    Ndarray,
+    /// wgpu (a GPU, or lavapipe on CPU).
+    Wgpu,
+}
+
+impl DeviceKind {
+    /// The burn device.
+    #[allow(deprecated)] // burn 0.22 deprecates ndarray in favour of flex; it is still offered.
+    pub fn device(self) -> burn::tensor::Device {
+        match self {
+            Self::Flex => burn::tensor::Device::flex(),
+            Self::Ndarray => burn::tensor::Device::ndarray(),
+            Self::Wgpu => burn::tensor::Device::wgpu(burn::tensor::DeviceKind::DefaultDevice),
+        }
+    }
+}
+
+/// The sampler at evaluation.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum SamplerKind {
+    /// DDPM over every training timestep.
+    Ddpm,
+    /// DDIM with `ddim_steps` steps.
+    Ddim,
+}
+
+/// Hyper-parameter presets.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Preset {
+    /// Sized for a 2-core CPU: the default run finishes in about 15 minutes.
+    Cpu,
+    /// The paper's hyper-parameters (DESIGN.md section 7), for a GPU.
+    Paper,
+}
+
+/// Everything a run needs (see the module docs).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunConfig {
+    /// The preset the values started from.
+    pub preset: Preset,
+    /// Task and level.
+    pub task: Task,
+    /// Demonstrations generated (built-in task).
+    pub demos: usize,
+    /// Seed of demos, initialisation, batches and evaluation episodes.
+    pub seed: u64,
+    /// Image encoder.
+    pub encoder: EncoderKind,
+    /// N of C_N for the equivariant encoder.
+    pub group_order: usize,
+    /// Action representation.
+    pub actions: ActionKind,
+    /// Cameras.
+    pub observation: ObservationKind,
+    /// Proprioception frame.
+    pub proprio: ProprioKind,
+    /// Rendered image size.
+    pub resolution: usize,
+    /// Crop fed to the encoder (random in training, centre in evaluation).
+    pub crop: usize,
+    /// Eye-in-hand field of view (degrees).
+    pub fov_deg: f64,
+    /// Predicted steps.
+    pub horizon: usize,
+    /// Observation steps.
+    pub n_obs_steps: usize,
+    /// Executed steps per chunk.
+    pub n_action_steps: usize,
+    /// U-Net widths.
+    pub down_dims: Vec<usize>,
+    /// Step embedding size.
+    pub step_embed_dim: usize,
+    /// Regular fields of the equivariant encoder: stem, four stages, output.
+    pub equi_fields: Vec<usize>,
+    /// First-stage width of the CNN encoder (64 = ResNet-18).
+    pub cnn_width: usize,
+    /// DDPM training timesteps.
+    pub train_timesteps: usize,
+    /// Batch size.
+    pub batch_size: usize,
+    /// Optimisation steps.
+    pub steps: usize,
+    /// Peak learning rate.
+    pub lr: f64,
+    /// Warm-up steps.
+    pub warmup_steps: usize,
+    /// Evaluate (closed loop) every this many steps as well as at the end (0: only the end).
+    pub eval_every: usize,
+    /// Evaluation episodes.
+    pub eval_episodes: usize,
+    /// Sampler at evaluation.
+    pub sampler: SamplerKind,
+    /// DDIM steps.
+    pub ddim_steps: usize,
+    /// Backend.
+    pub device: DeviceKind,
+}
+
+impl RunConfig {
+    /// The preset's values for the default study choice (relative trajectory, C8 equivariant
+    /// encoder, eye-in-hand only) on Stack D1.
+    pub fn preset(preset: Preset) -> Self {
+        let task = Task { kind: TaskKind::Stack, level: Level::D1 };
+        match preset {
+            Preset::Cpu => Self {
+                preset,
+                task,
+                demos: 100,
+                seed: 0,
+                encoder: EncoderKind::Equi,
+                group_order: 8,
+                actions: ActionKind::Rel,
+                observation: ObservationKind::InHand,
+                proprio: ProprioKind::GripperRelative,
+                resolution: 44,
+                crop: 40,
+                fov_deg: 130.0,
+                horizon: 16,
+                n_obs_steps: 2,
+                n_action_steps: 8,
+                down_dims: vec![64, 128, 256],
+                step_embed_dim: 64,
+                equi_fields: vec![4, 4, 8, 8, 16, 32],
+                cnn_width: 16,
+                train_timesteps: 100,
+                batch_size: 32,
+                steps: 1500,
+                lr: 1e-3,
+                warmup_steps: 100,
+                eval_every: 500,
+                eval_episodes: 50,
+                sampler: SamplerKind::Ddim,
+                ddim_steps: 16,
+                device: DeviceKind::Flex,
+            },
+            Preset::Paper => Self {
+                preset,
+                task,
+                demos: 100,
+                seed: 0,
+                encoder: EncoderKind::Equi,
+                group_order: 8,
+                actions: ActionKind::Rel,
+                observation: ObservationKind::InHand,
+                proprio: ProprioKind::GripperRelative,
+                resolution: 84,
+                crop: 76,
+                fov_deg: 130.0,
+                horizon: 16,
+                n_obs_steps: 2,
+                n_action_steps: 8,
+                down_dims: vec![512, 1024, 2048],
+                step_embed_dim: 128,
+                equi_fields: vec![8, 8, 16, 32, 64, 128],
+                cnn_width: 64,
+                train_timesteps: 100,
+                batch_size: 64,
+                steps: 50_000,
+                lr: 1e-4,
+                warmup_steps: 500,
+                eval_every: 5_000,
+                eval_episodes: 50,
+                sampler: SamplerKind::Ddpm,
+                ddim_steps: 16,
+                device: DeviceKind::Wgpu,
+            },
+        }
+    }
+
+    /// The environment of this configuration (the in-hand camera at `fov_deg`).
+    pub fn env(&self) -> EnvConfig {
+        let mut env = EnvConfig::new(self.task, self.resolution);
+        env.in_hand.fov_deg = self.fov_deg;
+        if self.observation == ObservationKind::InHand {
+            env.external = None;
+        }
+        env
+    }
+
+    /// Image channels per observation step.
+    pub fn channels(&self) -> usize {
+        match self.observation {
+            ObservationKind::InHand => 3,
+            ObservationKind::InHandExternal => 6,
+        }
+    }
+
+    /// Checks the values that can be wrong before anything is built.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |m: String| Err(Error::Invalid(m));
+        self.env().in_hand.validate("eye-in-hand")?;
+        if self.crop > self.resolution || self.crop < 16 {
+            return bad(format!(
+                "crop {} must be in 16..={} (the resolution)",
+                self.crop, self.resolution
+            ));
+        }
+        if self.demos == 0 || self.batch_size == 0 || self.steps == 0 || self.eval_episodes == 0 {
+            return bad("demos, batch size, steps and evaluation episodes must all be >= 1".into());
+        }
+        if self.n_obs_steps == 0
+            || self.n_action_steps == 0
+            || self.horizon < self.n_obs_steps + self.n_action_steps - 1
+        {
+            return bad(format!(
+                "horizon {} must be at least n_obs_steps + n_action_steps - 1 = {} (both >= 1)",
+                self.horizon,
+                self.n_obs_steps + self.n_action_steps - 1
+            ));
+        }
+        if ![1, 2, 4, 8, 16].contains(&self.group_order) {
+            return bad(format!("group order {} is not one of 1, 2, 4, 8, 16", self.group_order));
+        }
+        if self.equi_fields.len() != 6 {
+            return bad(format!(
+                "equi fields {:?}: give 6 values (stem, 4 stages, out)",
+                self.equi_fields
+            ));
+        }
+        if self.sampler == SamplerKind::Ddim
+            && (self.ddim_steps == 0 || self.ddim_steps > self.train_timesteps)
+        {
+            return bad(format!(
+                "ddim steps {} must be in 1..={}",
+                self.ddim_steps, self.train_timesteps
+            ));
+        }
+        Ok(())
+    }
+
+    /// Writes the configuration as JSON.
+    pub fn save(&self, path: &Path) -> Result<()> {
+        let text = serde_json::to_string_pretty(self).expect("a serialisable config");
+        crate::report::write_atomic(path, text.as_bytes())
+    }
+
+    /// Reads a configuration written by [`RunConfig::save`].
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| Error::Io { path: path.into(), source })?;
+        serde_json::from_str(&text).map_err(|e| Error::Dataset {
+            path: path.into(),
+            reason: format!("not a run configuration: {e}"),
+        })
+    }
+
+    /// A short name of the study cell: `rel-equi-c8-in-hand`.
+    pub fn method(&self) -> String {
+        let enc = match self.encoder {
+            EncoderKind::Equi => format!("equi-c{}", self.group_order),
+            EncoderKind::Cnn => "cnn".into(),
+        };
+        let obs = match self.observation {
+            ObservationKind::InHand => "in-hand",
+            ObservationKind::InHandExternal => "in-hand+external",
+        };
+        format!("{}-{enc}-{obs}", self.actions.to_possible_value().expect("named").get_name())
+    }
+}

@@ -1,0 +1,183 @@
+//! Closed-loop evaluation: all episodes step together in a [`VecEnv`], and the policy is called
+//! once per chunk for every running episode at once (encoder once, then all denoising steps).
+//! Each episode keeps the last `n_obs_steps` observations; at the start the first one is
+//! repeated, as Diffusion Policy pads.
+
+use std::collections::VecDeque;
+use std::time::Instant;
+
+use burn::tensor::{Device, Tensor, TensorData};
+use diffusion::policy::ObservationBatch;
+use equi_core::se3::Pose;
+
+use crate::config::{ObservationKind, RunConfig};
+use crate::dataset::batches::crop_planes;
+use crate::dataset::sampler::push_chw;
+use crate::error::{Error, Result};
+use crate::policy::Policy;
+use crate::sim::{Observation, VecEnv};
+
+/// Evaluation episodes use seeds from here on, apart from the demonstrations' seeds.
+pub const EVAL_SEED_OFFSET: u64 = 1_000_000;
+
+/// The outcome of an evaluation.
+#[derive(Clone, Debug, Default)]
+pub struct Rollouts {
+    /// Success per episode.
+    pub successes: Vec<bool>,
+    /// Steps per episode.
+    pub lengths: Vec<usize>,
+    /// Seconds of each batched policy call, with its batch size.
+    pub calls: Vec<(usize, f64)>,
+    /// Episode 0's frames (eye-in-hand, external), `n x n x 3` each, if recorded.
+    pub frames: Vec<(Vec<u8>, Vec<u8>)>,
+}
+
+impl Rollouts {
+    /// Successful episodes.
+    pub fn success_count(&self) -> usize {
+        self.successes.iter().filter(|&&s| s).count()
+    }
+
+    /// Success rate in [0, 1].
+    pub fn success_rate(&self) -> f64 {
+        self.success_count() as f64 / self.successes.len().max(1) as f64
+    }
+}
+
+/// The policy input for a batch of observation histories (oldest first): images `[B, n_obs, C,
+/// crop, crop]` (centre crop) and proprioception `[B, n_obs, P]`, plus the current poses.
+pub fn observation_batch(
+    config: &RunConfig,
+    histories: &[&VecDeque<Observation>],
+    device: &Device,
+) -> Result<(ObservationBatch, Vec<Pose>)> {
+    let (n, s) = (config.resolution, config.crop);
+    let off = (n - s) / 2;
+    let proprio_rep = config.proprio.representation();
+    let (mut images, mut proprio, mut currents) = (vec![], vec![], vec![]);
+    for h in histories {
+        for o in h.iter() {
+            let mut planes = Vec::with_capacity(config.channels() * n * n);
+            push_chw(&mut planes, &o.in_hand);
+            if config.observation == ObservationKind::InHandExternal {
+                let ext = o
+                    .external
+                    .as_ref()
+                    .ok_or_else(|| Error::Invalid("the external camera is not rendered".into()))?;
+                push_chw(&mut planes, ext);
+            }
+            images.extend(crop_planes(&planes, n, s, off, off));
+        }
+        let poses: Vec<Pose> = h.iter().map(Observation::eef_pose).collect();
+        let gripper: Vec<f64> = h.iter().flat_map(|o| o.gripper_qpos).collect();
+        let p = proprio_rep
+            .encode(&poses, &gripper, 2)
+            .map_err(|e| Error::Invalid(format!("proprioception: {e}")))?;
+        proprio.extend(p.into_iter().map(|v| v as f32));
+        currents.push(*poses.last().expect("a non-empty history"));
+    }
+    let (b, o, c) = (histories.len(), config.n_obs_steps, config.channels());
+    let p = proprio.len() / (b * o);
+    Ok((
+        ObservationBatch {
+            images: Tensor::from_data(TensorData::new(images, [b, o, c, s, s]), device),
+            proprio: Tensor::from_data(TensorData::new(proprio, [b, o, p]), device),
+        },
+        currents,
+    ))
+}
+
+/// Runs `episodes` episodes (seeds `EVAL_SEED_OFFSET + seed + i`) of the configured task with
+/// `policy`, recording episode 0's frames when `record`.
+pub fn evaluate(
+    policy: &Policy,
+    config: &RunConfig,
+    episodes: usize,
+    record: bool,
+    bar: &indicatif::ProgressBar,
+    device: &Device,
+) -> Result<Rollouts> {
+    let mut env_config = config.env();
+    if record && env_config.external.is_none() {
+        env_config.external =
+            Some(crate::render::CameraConfig { resolution: config.resolution, fov_deg: 60.0 });
+    }
+    let base = EVAL_SEED_OFFSET + config.seed;
+    let mut envs = VecEnv::new(env_config, base..base + episodes as u64);
+    let mut histories: Vec<VecDeque<Observation>> = vec![VecDeque::new(); episodes];
+    let mut chunks: Vec<Vec<(Pose, f64)>> = vec![vec![]; episodes];
+    let mut out = Rollouts::default();
+    let max = config.task.max_steps();
+    bar.set_length(max as u64);
+    for t in 0..max {
+        if envs.all_done() {
+            break;
+        }
+        let obs = envs.observe();
+        for (h, o) in histories.iter_mut().zip(obs) {
+            while h.len() < config.n_obs_steps {
+                h.push_back(o.clone());
+            }
+            h.push_back(o);
+            h.pop_front();
+        }
+        if record && !envs.envs[0].done() {
+            let o = histories[0].back().expect("observed");
+            out.frames.push((o.in_hand.clone(), o.external.clone().unwrap_or_default()));
+        }
+        let active: Vec<usize> = (0..episodes).filter(|&i| !envs.envs[i].done()).collect();
+        let replan: Vec<usize> = active.iter().copied().filter(|&i| chunks[i].is_empty()).collect();
+        if !replan.is_empty() {
+            let start = Instant::now();
+            let hs: Vec<&VecDeque<Observation>> = replan.iter().map(|&i| &histories[i]).collect();
+            let (batch, currents) = observation_batch(config, &hs, device)?;
+            let flat = policy.predict_absolute(&batch, &currents)?;
+            out.calls.push((replan.len(), start.elapsed().as_secs_f64()));
+            for (k, &i) in replan.iter().enumerate() {
+                let per = config.n_action_steps * 10;
+                chunks[i] = flat[k * per..(k + 1) * per]
+                    .chunks_exact(10)
+                    .rev()
+                    .map(|a| {
+                        let v: Vec<f64> = a.iter().map(|&x| x as f64).collect();
+                        Pose::from_action10(&v)
+                            .map_err(|e| Error::Invalid(format!("policy action: {e}")))
+                    })
+                    .collect::<Result<_>>()?;
+            }
+        }
+        let actions: Vec<(Pose, f64)> = (0..episodes)
+            .map(|i| chunks[i].pop().unwrap_or_else(|| (envs.envs[i].world.gripper.pose(), -1.0)))
+            .collect();
+        envs.step(&actions);
+        bar.set_position(t as u64 + 1);
+        let done = envs.envs.iter().filter(|e| e.success).count();
+        bar.set_message(format!("{done}/{episodes} succeeded"));
+    }
+    out.successes = envs.envs.iter().map(|e| e.success).collect();
+    out.lengths = envs.envs.iter().map(|e| e.steps).collect();
+    Ok(out)
+}
+
+/// Seconds per action chunk at batch 1 (encoder once and every denoising step), the median of
+/// `reps` calls on a real first observation.
+pub fn chunk_latency(
+    policy: &Policy,
+    config: &RunConfig,
+    reps: usize,
+    device: &Device,
+) -> Result<f64> {
+    let mut envs = VecEnv::new(config.env(), [EVAL_SEED_OFFSET]);
+    let o = envs.observe().remove(0);
+    let h: VecDeque<Observation> = std::iter::repeat_n(o, config.n_obs_steps).collect();
+    let (batch, currents) = observation_batch(config, &[&h], device)?;
+    let mut times: Vec<f64> = (0..reps.max(1))
+        .map(|_| {
+            let start = Instant::now();
+            policy.predict_absolute(&batch, &currents).map(|_| start.elapsed().as_secs_f64())
+        })
+        .collect::<std::result::Result<_, _>>()?;
+    times.sort_by(f64::total_cmp);
+    Ok(times[times.len() / 2])
+}

@@ -1,0 +1,476 @@
+//! The CLI's commands as functions: generate demonstrations, load trajectories, train with
+//! evaluations, evaluate a checkpoint, and write the report folder.
+//!
+//! A run folder holds `config.json`, `demos.hdf5` (generated), `metrics.jsonl`, `step-N/`
+//! checkpoints and `latest`, `evals.jsonl`, `summary.json`, `summary.md`, `loss.png`,
+//! `success.png` and `rollout.gif`.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use burn::module::Module;
+use burn::tensor::Device;
+use indicatif::{ProgressBar, ProgressStyle};
+
+use crate::config::RunConfig;
+use crate::dataset::batches::WindowBatches;
+use crate::dataset::generate::generate;
+use crate::dataset::{hdf5, ActionFormat, Dataset, Trajectory};
+use crate::error::{Error, Result};
+use crate::eval::{chunk_latency, evaluate, Rollouts};
+use crate::policy::Policy;
+use crate::report::plot::{line_chart, Series};
+use crate::report::summary::{wilson_95, EvalPoint, Summary};
+use crate::report::write_atomic;
+use crate::train::{train, Trained};
+
+/// A progress bar (hidden when `show` is false).
+pub fn bar(show: bool, len: u64, what: &str) -> ProgressBar {
+    let b = if show { ProgressBar::new(len) } else { ProgressBar::hidden() };
+    b.set_style(
+        ProgressStyle::with_template(&format!(
+            "{what:>9} {{bar:30}} {{pos}}/{{len}} {{msg}} [{{elapsed}} < {{eta}}]"
+        ))
+        .expect("a valid template"),
+    );
+    b
+}
+
+/// Generates the configured number of expert demonstrations into `path`; returns seconds.
+pub fn generate_demos(config: &RunConfig, path: &Path, progress: bool) -> Result<f64> {
+    let start = Instant::now();
+    let b = bar(progress, config.demos as u64, "generate");
+    let ds = generate(config.env(), config.demos, config.seed, 0.1, || b.inc(1));
+    b.finish();
+    hdf5::write(path, &ds)?;
+    Ok(start.elapsed().as_secs_f64())
+}
+
+/// The train and validation trajectories of a dataset file (split by its masks; without
+/// masks, every demo trains).
+pub fn load_trajectories(
+    path: &Path,
+    config: &RunConfig,
+) -> Result<(Vec<Trajectory>, Vec<Trajectory>, Dataset)> {
+    let ds = hdf5::read(path)?;
+    let format = ActionFormat::detect(&ds);
+    let external = config.channels() == 6;
+    let conv = |idx: Vec<usize>| -> Result<Vec<Trajectory>> {
+        idx.into_iter()
+            .map(|i| Trajectory::from_demo(path, &ds.demos[i], format, config.resolution, external))
+            .collect()
+    };
+    let train = conv(ds.split("train"))?;
+    let valid = if ds.masks.contains_key("valid") { conv(ds.split("valid"))? } else { vec![] };
+    if train.is_empty() {
+        return Err(Error::Dataset {
+            path: path.into(),
+            reason: "the train mask selects no demos".into(),
+        });
+    }
+    Ok((train, valid, ds))
+}
+
+/// Offline metric for datasets without a matching environment: mean position error (m) of the
+/// first executed action over validation windows (actions decoded to absolute poses).
+pub fn offline_action_error(
+    policy: &Policy,
+    config: &RunConfig,
+    valid: &[Trajectory],
+    device: &Device,
+) -> Result<f64> {
+    if valid.is_empty() {
+        return Ok(f64::NAN);
+    }
+    let spec = crate::train::window_spec(config);
+    let b = WindowBatches::new(
+        valid.to_vec(),
+        spec,
+        config.horizon,
+        config.n_action_steps,
+        1,
+        config.crop,
+        0,
+    )?;
+    let off = (config.resolution - config.crop) / 2;
+    let (mut err, mut count) = (0.0, 0);
+    for i in (0..b.len()).step_by((b.len() / 64).max(1)) {
+        let (k, steps) = b.steps(i);
+        let now = steps[config.n_obs_steps - 1];
+        let (obs, _) = b.gather(&[i], &[(off, off)], device)?;
+        let pred = policy.predict_absolute(&obs, &[valid[k].poses[now]])?;
+        let p = valid[k].actions[now].0.position();
+        err += (0..3).map(|j| (pred[j] as f64 - p[j]).powi(2)).sum::<f64>().sqrt();
+        count += 1;
+    }
+    Ok(err / count as f64)
+}
+
+/// Reads `metrics.jsonl`: `(step, loss)` per line.
+pub fn read_losses(path: &Path) -> Result<Vec<(usize, f64)>> {
+    let text =
+        std::fs::read_to_string(path).map_err(|source| Error::Io { path: path.into(), source })?;
+    text.lines()
+        .enumerate()
+        .map(|(i, l)| {
+            let v: serde_json::Value = serde_json::from_str(l).map_err(|e| Error::Dataset {
+                path: path.into(),
+                reason: format!("line {}: {e}", i + 1),
+            })?;
+            match (v["step"].as_u64(), v["loss"].as_f64()) {
+                (Some(s), Some(x)) => Ok((s as usize, x)),
+                _ => Err(Error::Dataset {
+                    path: path.into(),
+                    reason: format!("line {}: no step/loss", i + 1),
+                }),
+            }
+        })
+        .collect()
+}
+
+fn append_eval(dir: &Path, point: &EvalPoint) -> Result<()> {
+    use std::io::Write;
+    let path = dir.join("evals.jsonl");
+    let mut f = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&path)
+        .map_err(|source| Error::Io { path: path.clone(), source })?;
+    writeln!(f, "{}", serde_json::to_string(point).expect("serialisable"))
+        .map_err(|source| Error::Io { path, source })
+}
+
+fn read_evals(dir: &Path) -> Vec<EvalPoint> {
+    std::fs::read_to_string(dir.join("evals.jsonl"))
+        .map(|t| t.lines().filter_map(|l| serde_json::from_str(l).ok()).collect())
+        .unwrap_or_default()
+}
+
+/// Refuses a folder that already holds a run of another configuration.
+pub fn claim_dir(dir: &Path, config: &RunConfig) -> Result<()> {
+    let path = dir.join("config.json");
+    if path.is_file() {
+        let old = RunConfig::load(&path)?;
+        if &old != config {
+            return Err(Error::Invalid(format!(
+                "{} holds a run of another configuration ({}); pick another --out or delete it",
+                dir.display(),
+                old.method()
+            )));
+        }
+    }
+    std::fs::create_dir_all(dir).map_err(|source| Error::Io { path: dir.into(), source })?;
+    config.save(&path)
+}
+
+/// Generate (unless `dataset` is given), train with evaluations, evaluate, and write the
+/// report into `dir`. Returns the summary.
+pub fn run(
+    config: &RunConfig,
+    dataset: Option<&Path>,
+    dir: &Path,
+    progress: bool,
+) -> Result<Summary> {
+    let wall = Instant::now();
+    config.validate()?;
+    if let Some(d) = dataset {
+        if !d.is_file() {
+            return Err(Error::Dataset { path: d.into(), reason: "no such file".into() });
+        }
+    }
+    claim_dir(dir, config)?;
+    let (data_path, generate_seconds) = match dataset {
+        Some(d) => (d.to_path_buf(), 0.0),
+        None => {
+            let p = dir.join("demos.hdf5");
+            let s = if p.is_file() { 0.0 } else { generate_demos(config, &p, progress)? };
+            (p, s)
+        }
+    };
+    let (train_set, valid_set, _) = load_trajectories(&data_path, config)?;
+    let device = config.device.device();
+    let builtin = dataset.is_none();
+    let episodes = config.eval_episodes;
+    let trained: Trained = train(config, train_set, dir, progress, |step, policy, _| {
+        if !builtin || step == config.steps {
+            return Ok(());
+        }
+        let r = evaluate(policy, config, episodes, false, &bar(progress, 0, "evaluate"), &device)?;
+        append_eval(dir, &EvalPoint { step, successes: r.success_count(), episodes })
+    })?;
+    let start = Instant::now();
+    let (rollouts, offline) = if builtin {
+        let b = bar(progress, 0, "evaluate");
+        let r = evaluate(&trained.policy, config, episodes, true, &b, &device)?;
+        b.finish();
+        append_eval(
+            dir,
+            &EvalPoint { step: config.steps, successes: r.success_count(), episodes },
+        )?;
+        (r, None)
+    } else {
+        (
+            Rollouts::default(),
+            Some(offline_action_error(&trained.policy, config, &valid_set, &device)?),
+        )
+    };
+    let eval_seconds = start.elapsed().as_secs_f64();
+    let latency = chunk_latency(&trained.policy, config, 5, &device)?;
+    let summary = summarise(
+        config,
+        dir,
+        &trained,
+        &rollouts,
+        generate_seconds,
+        eval_seconds,
+        latency,
+        wall.elapsed().as_secs_f64(),
+    )?;
+    write_report(dir, &summary, &rollouts, config, offline)?;
+    Ok(summary)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn summarise(
+    config: &RunConfig,
+    dir: &Path,
+    trained: &Trained,
+    r: &Rollouts,
+    generate_seconds: f64,
+    eval_seconds: f64,
+    latency: f64,
+    wall: f64,
+) -> Result<Summary> {
+    let losses = read_losses(&dir.join("metrics.jsonl"))?;
+    let tail = &losses[losses.len().saturating_sub(50)..];
+    let final_loss = tail.iter().map(|l| l.1).sum::<f64>() / tail.len().max(1) as f64;
+    let ok: Vec<usize> =
+        r.lengths.iter().zip(&r.successes).filter(|(_, &s)| s).map(|(&l, _)| l).collect();
+    let calls = r.calls.len().max(1) as f64;
+    Ok(Summary {
+        method: config.method(),
+        task: config.task.to_string(),
+        seed: config.seed,
+        demos: config.demos,
+        success_rate: r.success_rate(),
+        success_ci95: wilson_95(r.success_count(), r.successes.len()),
+        successes: r.success_count(),
+        episodes: r.successes.len(),
+        mean_episode_length: r.lengths.iter().sum::<usize>() as f64 / r.lengths.len().max(1) as f64,
+        mean_success_length: (!ok.is_empty())
+            .then(|| ok.iter().sum::<usize>() as f64 / ok.len() as f64),
+        evaluations: read_evals(dir),
+        train_steps: config.steps,
+        final_loss,
+        generate_seconds,
+        train_seconds: trained.seconds,
+        eval_seconds,
+        chunk_latency_seconds: latency,
+        batched_call_seconds: r.calls.iter().map(|c| c.1).sum::<f64>() / calls,
+        batched_call_size: r.calls.iter().map(|c| c.0 as f64).sum::<f64>() / calls,
+        parameters: trained.policy.num_params(),
+        wall_seconds: wall,
+    })
+}
+
+/// Writes summary.json, summary.md, loss.png, success.png and rollout.gif.
+pub fn write_report(
+    dir: &Path,
+    s: &Summary,
+    r: &Rollouts,
+    config: &RunConfig,
+    offline: Option<f64>,
+) -> Result<()> {
+    let mut json = serde_json::to_value(s).expect("serialisable");
+    if let Some(e) = offline {
+        json["offline_position_error_m"] = serde_json::json!(e);
+    }
+    write_atomic(
+        &dir.join("summary.json"),
+        serde_json::to_string_pretty(&json).expect("json").as_bytes(),
+    )?;
+    let mut md = s.markdown();
+    if let Some(e) = offline {
+        md.push_str(&format!("\nOffline: mean position error of the first executed action on validation demos: {:.4} m\n", e));
+    }
+    write_atomic(&dir.join("summary.md"), md.as_bytes())?;
+    let losses = read_losses(&dir.join("metrics.jsonl"))?;
+    let smooth: Vec<(f64, f64)> = losses
+        .chunks(25.max(losses.len() / 100))
+        .map(|c| {
+            (
+                c.iter().map(|p| p.0 as f64).sum::<f64>() / c.len() as f64,
+                c.iter().map(|p| p.1).sum::<f64>() / c.len() as f64,
+            )
+        })
+        .collect();
+    line_chart(
+        &dir.join("loss.png"),
+        &format!("training loss, {}", s.method),
+        "step",
+        "loss (mean of 25 steps)",
+        &[Series { label: "denoising MSE".into(), points: smooth }],
+        true,
+    )?;
+    let pts: Vec<(f64, f64)> = s
+        .evaluations
+        .iter()
+        .map(|e| (e.step as f64, 100.0 * e.successes as f64 / e.episodes.max(1) as f64))
+        .collect();
+    line_chart(
+        &dir.join("success.png"),
+        &format!("success over training, {} {}", s.method, s.task),
+        "step",
+        "success (%)",
+        &[Series { label: format!("{} episodes", config.eval_episodes), points: pts }],
+        false,
+    )?;
+    if !r.frames.is_empty() {
+        crate::report::gif::save_rollout(
+            &dir.join("rollout.gif"),
+            config.resolution,
+            &r.frames,
+            3,
+            8,
+        )?;
+    }
+    Ok(())
+}
+
+/// Evaluates a checkpoint folder on `device` (its config and normalisers come from the
+/// checkpoint); writes nothing.
+pub fn eval_checkpoint(
+    ckpt: &Path,
+    episodes: Option<usize>,
+    device: crate::config::DeviceKind,
+    progress: bool,
+) -> Result<(RunConfig, Rollouts, f64)> {
+    let d = device.device();
+    let (mut config, policy) = crate::train::load_checkpoint(ckpt, &d)?;
+    config.device = device;
+    let n = episodes.unwrap_or(config.eval_episodes);
+    let b = bar(progress, 0, "evaluate");
+    let r = evaluate(&policy, &config, n, false, &b, &d)?;
+    b.finish();
+    let latency = chunk_latency(&policy, &config, 3, &d)?;
+    Ok((config, r, latency))
+}
+
+/// The checkpoint a path names: a `step-N` folder itself, or a run folder's `latest`.
+pub fn resolve_checkpoint(path: &Path) -> Result<PathBuf> {
+    if path.join("config.json").is_file() && path.join("ema.bpk").is_file() {
+        return Ok(path.to_path_buf());
+    }
+    let latest = path.join("latest");
+    let name = std::fs::read_to_string(&latest).map_err(|_| {
+        Error::Invalid(format!(
+            "{}: neither a checkpoint nor a run folder with a 'latest' checkpoint",
+            path.display()
+        ))
+    })?;
+    Ok(path.join(name.trim()))
+}
+
+/// Parses a sweep method `ACTIONS:ENCODER[:OBSERVATION]` into `base` with those choices.
+pub fn method_config(base: &RunConfig, method: &str) -> Result<RunConfig> {
+    use clap::ValueEnum;
+    let parts: Vec<&str> = method.split(':').collect();
+    let bad = |what: &str, v: &str| {
+        Error::Invalid(format!("sweep method '{method}': unknown {what} '{v}'"))
+    };
+    if !(2..=3).contains(&parts.len()) {
+        return Err(Error::Invalid(format!(
+            "sweep method '{method}': expected ACTIONS:ENCODER[:OBSERVATION]"
+        )));
+    }
+    let mut c = base.clone();
+    c.actions = crate::config::ActionKind::from_str(parts[0], true)
+        .map_err(|_| bad("action representation", parts[0]))?;
+    c.encoder = crate::config::EncoderKind::from_str(parts[1], true)
+        .map_err(|_| bad("encoder", parts[1]))?;
+    if let Some(o) = parts.get(2) {
+        c.observation =
+            crate::config::ObservationKind::from_str(o, true).map_err(|_| bad("observation", o))?;
+    }
+    c.validate()?;
+    Ok(c)
+}
+
+/// Runs every method over `seeds` seeds into `out/<method>/seed-<k>`, skipping cells whose
+/// `summary.json` exists (the sweep resumes), and rewrites `table.md` and `success.png` after
+/// each cell: mean success and standard error per method.
+pub fn sweep(base: &RunConfig, methods: &[String], seeds: u64, out: &Path) -> Result<()> {
+    let configs: Vec<RunConfig> =
+        methods.iter().map(|m| method_config(base, m)).collect::<Result<_>>()?;
+    std::fs::create_dir_all(out).map_err(|source| Error::Io { path: out.into(), source })?;
+    for seed in 0..seeds {
+        for c in &configs {
+            let mut c = c.clone();
+            c.seed = base.seed + seed;
+            let dir = out.join(c.method()).join(format!("seed-{}", c.seed));
+            if !dir.join("summary.json").is_file() {
+                eprintln!("sweep: {} seed {}", c.method(), c.seed);
+                run(&c, None, &dir, true)?;
+            }
+            write_sweep_table(base, &configs, seeds, out)?;
+        }
+    }
+    Ok(())
+}
+
+fn write_sweep_table(
+    base: &RunConfig,
+    configs: &[RunConfig],
+    seeds: u64,
+    out: &Path,
+) -> Result<()> {
+    let mut md = format!(
+        "# Sweep: {} ({} demos, {} steps, {} episodes per evaluation)\n\n| method | seeds done | success (mean +- s.e.) | per seed |\n|---|---|---|---|\n",
+        base.task, base.demos, base.steps, base.eval_episodes
+    );
+    let mut bars = vec![];
+    for c in configs {
+        let rates: Vec<f64> = (0..seeds)
+            .filter_map(|s| {
+                let p = out
+                    .join(c.method())
+                    .join(format!("seed-{}", base.seed + s))
+                    .join("summary.json");
+                let v: serde_json::Value =
+                    serde_json::from_str(&std::fs::read_to_string(p).ok()?).ok()?;
+                v["success_rate"].as_f64().map(|r| 100.0 * r)
+            })
+            .collect();
+        let n = rates.len() as f64;
+        let mean = rates.iter().sum::<f64>() / n.max(1.0);
+        let se = if rates.len() > 1 {
+            (rates.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt() / n.sqrt()
+        } else {
+            0.0
+        };
+        let per: Vec<String> = rates.iter().map(|r| format!("{r:.0}")).collect();
+        md.push_str(&format!(
+            "| {} | {}/{seeds} | {mean:.1} +- {se:.1} | {} |\n",
+            c.method(),
+            rates.len(),
+            per.join(", ")
+        ));
+        if !rates.is_empty() {
+            bars.push(crate::report::plot::Bar {
+                label: c.method().replace("-in-hand", ""),
+                value: mean,
+                error: se,
+            });
+        }
+    }
+    write_atomic(&out.join("table.md"), md.as_bytes())?;
+    if !bars.is_empty() {
+        crate::report::plot::bar_chart(
+            &out.join("success.png"),
+            &format!("{} success (mean +- s.e.)", base.task),
+            "success (%)",
+            &bars,
+        )?;
+    }
+    Ok(())
+}

@@ -1,0 +1,151 @@
+//! The policy the CLI trains: a [`DiffusionPolicy`] around the configured image encoder, built
+//! from a [`RunConfig`] and fitted normalisers.
+
+use burn::module::Module;
+use burn::tensor::{Device, Tensor};
+use diffusion::normalizer::{LinearNormalizer, NormalizerMode};
+use diffusion::policy::{DiffusionPolicy, DiffusionPolicyConfig, Sampler};
+use diffusion::scheduler::DdpmSchedulerConfig;
+use diffusion::unet::ConditionalUnet1dConfig;
+use equi_core::se3::ProprioRepresentation;
+use equi_nn::encoder::{
+    EquiResNetEncoder, EquiResNetEncoderConfig, FeatureRepresentation, ImageEncoder,
+    ResNetCnnEncoder, ResNetCnnEncoderConfig,
+};
+
+use crate::config::{EncoderKind, RunConfig, SamplerKind};
+use crate::error::{Error, Result};
+
+/// The image encoders of the study behind one module.
+#[derive(Module, Debug)]
+pub enum Encoder {
+    /// The C_N-equivariant ResNet.
+    Equi(EquiResNetEncoder),
+    /// The CNN baseline.
+    Cnn(ResNetCnnEncoder),
+}
+
+impl ImageEncoder for Encoder {
+    fn encode(&self, images: Tensor<4>) -> equi_nn::Result<Tensor<2>> {
+        match self {
+            Self::Equi(e) => e.encode(images),
+            Self::Cnn(e) => e.encode(images),
+        }
+    }
+
+    fn output(&self) -> FeatureRepresentation {
+        match self {
+            Self::Equi(e) => e.output(),
+            Self::Cnn(e) => e.output(),
+        }
+    }
+}
+
+/// The trained policy.
+pub type Policy = DiffusionPolicy<Encoder>;
+
+/// Max-pool sizes of the four stages for a stem output of `size` pixels: 2 or 3 where they
+/// divide evenly, ending as close to 3x3 (the head's kernel) as possible.
+pub fn pools_for(size: usize) -> Vec<usize> {
+    let mut left = size;
+    (0..4)
+        .map(|_| {
+            let p =
+                [2, 3].into_iter().find(|&p| left.is_multiple_of(p) && left / p >= 3).unwrap_or(1);
+            left /= p;
+            p
+        })
+        .collect()
+}
+
+/// The configured encoder.
+pub fn encoder(config: &RunConfig, device: &Device) -> Result<Encoder> {
+    let nn = |e: equi_nn::NnError| Error::Invalid(format!("{} encoder: {e}", config.method()));
+    Ok(match config.encoder {
+        EncoderKind::Equi => {
+            let f = &config.equi_fields;
+            Encoder::Equi(
+                EquiResNetEncoderConfig::new()
+                    .with_group_order(config.group_order)
+                    .with_in_channels(config.channels())
+                    .with_input_size(config.crop)
+                    .with_stem_fields(f[0])
+                    .with_stage_fields(f[1..5].to_vec())
+                    .with_pools(pools_for(config.crop.saturating_sub(4)))
+                    .with_out_fields(f[5])
+                    .init(device)
+                    .map_err(nn)?,
+            )
+        }
+        EncoderKind::Cnn => Encoder::Cnn(
+            ResNetCnnEncoderConfig::new()
+                .with_in_channels(config.channels())
+                .with_width(config.cnn_width)
+                .init(device)
+                .map_err(nn)?,
+        ),
+    })
+}
+
+/// The diffusion policy configuration.
+pub fn policy_config(config: &RunConfig) -> DiffusionPolicyConfig {
+    let proprio = config.proprio.representation().dim_per_step(2);
+    DiffusionPolicyConfig::new(
+        proprio,
+        ConditionalUnet1dConfig::new(10)
+            .with_down_dims(config.down_dims.clone())
+            .with_diffusion_step_embed_dim(config.step_embed_dim),
+        DdpmSchedulerConfig::new().with_num_train_timesteps(config.train_timesteps),
+    )
+    .with_horizon(config.horizon)
+    .with_n_obs_steps(config.n_obs_steps)
+    .with_n_action_steps(config.n_action_steps)
+    .with_sampler(match config.sampler {
+        SamplerKind::Ddpm => Sampler::Ddpm,
+        SamplerKind::Ddim => Sampler::Ddim(config.ddim_steps),
+    })
+    .with_action_representation(config.actions.representation())
+}
+
+/// The paper's per-feature normalisation: positions and gripper range-normalised to [-1, 1],
+/// rotations (6D or quaternion) unchanged.
+pub fn action_modes() -> Vec<NormalizerMode> {
+    use NormalizerMode::*;
+    [vec![Range; 3], vec![Identity; 6], vec![Range]].concat()
+}
+
+/// Normalisation of the proprioception of one step.
+pub fn proprio_modes(p: ProprioRepresentation) -> Vec<NormalizerMode> {
+    use NormalizerMode::*;
+    let rotation = match p {
+        ProprioRepresentation::World => 4,
+        ProprioRepresentation::GripperRelative => 6,
+    };
+    [vec![Range; 3], vec![Identity; rotation], vec![Range; 2]].concat()
+}
+
+/// Builds the policy with normalisers fitted on `actions` (`[samples, 10]`) and `proprio`
+/// (`[samples, P]`) values.
+pub fn build(
+    config: &RunConfig,
+    actions: &[f32],
+    proprio: &[f32],
+    device: &Device,
+) -> Result<Policy> {
+    let p = config.proprio.representation();
+    let a = LinearNormalizer::fit(actions, 10, &action_modes(), device)?;
+    let q = LinearNormalizer::fit(proprio, p.dim_per_step(2), &proprio_modes(p), device)?;
+    Ok(policy_config(config).init(encoder(config, device)?, a, q, device)?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pools_end_at_the_heads_kernel() {
+        assert_eq!(pools_for(72), [2, 2, 2, 3], "the paper's 76x76 input");
+        assert_eq!(pools_for(36), [2, 2, 3, 1]);
+        assert_eq!(pools_for(28), [2, 2, 1, 1]);
+    }
+}

@@ -1,0 +1,134 @@
+//! The run summary (JSON and Markdown) and the Wilson score interval of a success rate.
+
+use serde::{Deserialize, Serialize};
+
+/// The 95% Wilson score interval of `k` successes in `n` trials, as fractions.
+pub fn wilson_95(k: usize, n: usize) -> (f64, f64) {
+    if n == 0 {
+        return (0.0, 1.0);
+    }
+    let (z, n, p) = (1.959964f64, n as f64, k as f64 / n as f64);
+    let centre = (p + z * z / (2.0 * n)) / (1.0 + z * z / n);
+    let half = z / (1.0 + z * z / n) * (p * (1.0 - p) / n + z * z / (4.0 * n * n)).sqrt();
+    ((centre - half).max(0.0), (centre + half).min(1.0))
+}
+
+/// One closed-loop evaluation during or after training.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EvalPoint {
+    /// Optimisation steps done.
+    pub step: usize,
+    /// Successful episodes.
+    pub successes: usize,
+    /// Episodes.
+    pub episodes: usize,
+}
+
+/// What a run measured.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Summary {
+    /// Method name (`rel-equi-c8-in-hand`).
+    pub method: String,
+    /// Task and level (`stack D1`).
+    pub task: String,
+    /// Seed.
+    pub seed: u64,
+    /// Demonstrations trained on.
+    pub demos: usize,
+    /// Final success rate in [0, 1].
+    pub success_rate: f64,
+    /// 95% Wilson interval of the success rate.
+    pub success_ci95: (f64, f64),
+    /// Successful / total episodes of the final evaluation.
+    pub successes: usize,
+    /// Episodes of the final evaluation.
+    pub episodes: usize,
+    /// Mean episode length (steps), all episodes.
+    pub mean_episode_length: f64,
+    /// Mean length of the successful episodes.
+    pub mean_success_length: Option<f64>,
+    /// Every evaluation (success over training).
+    pub evaluations: Vec<EvalPoint>,
+    /// Optimisation steps.
+    pub train_steps: usize,
+    /// Final training loss (mean of the last 50 steps).
+    pub final_loss: f64,
+    /// Seconds generating demonstrations.
+    pub generate_seconds: f64,
+    /// Seconds of training (evaluations excluded).
+    pub train_seconds: f64,
+    /// Seconds of the final evaluation.
+    pub eval_seconds: f64,
+    /// Seconds per action chunk at batch 1 (encoder + all denoising steps).
+    pub chunk_latency_seconds: f64,
+    /// Mean seconds per batched evaluation call, and its mean batch size.
+    pub batched_call_seconds: f64,
+    /// Mean batch of the evaluation calls.
+    pub batched_call_size: f64,
+    /// Policy parameters.
+    pub parameters: usize,
+    /// Wall time of the whole command.
+    pub wall_seconds: f64,
+}
+
+impl Summary {
+    /// The Markdown report.
+    pub fn markdown(&self) -> String {
+        let pct = |x: f64| format!("{:.1}%", 100.0 * x);
+        let mut s = format!(
+            "# {} on {}\n\n| | |\n|---|---|\n\
+             | success | **{}** ({}/{}), 95% CI [{}, {}] |\n\
+             | episode length | {:.1} steps (successful: {}) |\n\
+             | demos / seed | {} / {} |\n\
+             | training | {} steps, final loss {:.4}, {:.1} s |\n\
+             | generation | {:.1} s |\n\
+             | evaluation | {:.1} s |\n\
+             | latency per action chunk (batch 1) | {:.1} ms |\n\
+             | batched evaluation call | {:.1} ms for {:.1} episodes |\n\
+             | parameters | {} |\n\
+             | wall time | {:.1} s |\n\n",
+            self.method,
+            self.task,
+            pct(self.success_rate),
+            self.successes,
+            self.episodes,
+            pct(self.success_ci95.0),
+            pct(self.success_ci95.1),
+            self.mean_episode_length,
+            self.mean_success_length.map_or("none".into(), |l| format!("{l:.1}")),
+            self.demos,
+            self.seed,
+            self.train_steps,
+            self.final_loss,
+            self.train_seconds,
+            self.generate_seconds,
+            self.eval_seconds,
+            1000.0 * self.chunk_latency_seconds,
+            1000.0 * self.batched_call_seconds,
+            self.batched_call_size,
+            self.parameters,
+            self.wall_seconds,
+        );
+        s.push_str("## Success over training\n\n| step | success |\n|---|---|\n");
+        for e in &self.evaluations {
+            s.push_str(&format!("| {} | {}/{} |\n", e.step, e.successes, e.episodes));
+        }
+        s.push_str("\n![loss](loss.png) ![success](success.png)\n\n![rollout](rollout.gif)\n");
+        s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn wilson_interval_matches_the_closed_form() {
+        // 40/50: centre (0.8 + z^2/100) / (1 + z^2/50), known bounds 0.6696, 0.8876.
+        let (lo, hi) = wilson_95(40, 50);
+        assert!((lo - 0.6696).abs() < 1e-3 && (hi - 0.8876).abs() < 1e-3, "{lo} {hi}");
+        let (lo, hi) = wilson_95(0, 50);
+        assert!(lo == 0.0 && (hi - 0.0713).abs() < 1e-3, "{hi}");
+        assert_eq!(wilson_95(50, 50).1, 1.0);
+    }
+}

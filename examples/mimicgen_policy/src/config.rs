@@ -20,6 +20,11 @@ pub enum EncoderKind {
     Cnn,
     /// The paper's C_N-equivariant ResNet (regular fields out).
     Equi,
+    /// ResNet-18 (GroupNorm) + AttentionPool2d on ImageNet-normalised images, torchvision
+    /// weights from `--pretrained` (random without).
+    Pretrain,
+    /// The same made C_N-equivariant by Frame Averaging (regular mode), the paper's best.
+    PretrainFa,
 }
 
 /// The action representation the policy predicts.
@@ -115,7 +120,9 @@ pub enum SamplerKind {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, ValueEnum)]
 #[serde(rename_all = "kebab-case")]
 pub enum Preset {
-    /// Sized for a 2-core CPU: the default run finishes in about 15 minutes.
+    /// Sized for a 2-core CPU (one observation step, 44 px renders cropped to 40, a C8
+    /// encoder of 2-2-4-8-16-32 regular fields, a [64, 128, 256] U-Net, 1000 steps of batch 32,
+    /// DDIM-16 at evaluation).
     Cpu,
     /// The paper's hyper-parameters (DESIGN.md section 7), for a GPU.
     Paper,
@@ -182,6 +189,9 @@ pub struct RunConfig {
     pub ddim_steps: usize,
     /// Backend.
     pub device: DeviceKind,
+    /// torchvision ResNet weights (`resnet18-f37072fd.pth`) for the pretrained encoders.
+    #[serde(default)]
+    pub pretrained: Option<std::path::PathBuf>,
 }
 
 impl RunConfig {
@@ -204,15 +214,15 @@ impl RunConfig {
                 crop: 40,
                 fov_deg: 130.0,
                 horizon: 16,
-                n_obs_steps: 2,
+                n_obs_steps: 1,
                 n_action_steps: 8,
                 down_dims: vec![64, 128, 256],
                 step_embed_dim: 64,
-                equi_fields: vec![4, 4, 8, 8, 16, 32],
+                equi_fields: vec![2, 2, 4, 8, 16, 32],
                 cnn_width: 16,
                 train_timesteps: 100,
                 batch_size: 32,
-                steps: 1500,
+                steps: 1000,
                 lr: 1e-3,
                 warmup_steps: 100,
                 eval_every: 500,
@@ -220,37 +230,25 @@ impl RunConfig {
                 sampler: SamplerKind::Ddim,
                 ddim_steps: 16,
                 device: DeviceKind::Flex,
+                pretrained: None,
             },
             Preset::Paper => Self {
                 preset,
-                task,
-                demos: 100,
-                seed: 0,
-                encoder: EncoderKind::Equi,
-                group_order: 8,
-                actions: ActionKind::Rel,
-                observation: ObservationKind::InHand,
-                proprio: ProprioKind::GripperRelative,
                 resolution: 84,
                 crop: 76,
-                fov_deg: 130.0,
-                horizon: 16,
                 n_obs_steps: 2,
-                n_action_steps: 8,
                 down_dims: vec![512, 1024, 2048],
                 step_embed_dim: 128,
                 equi_fields: vec![8, 8, 16, 32, 64, 128],
                 cnn_width: 64,
-                train_timesteps: 100,
                 batch_size: 64,
                 steps: 50_000,
                 lr: 1e-4,
                 warmup_steps: 500,
                 eval_every: 5_000,
-                eval_episodes: 50,
                 sampler: SamplerKind::Ddpm,
-                ddim_steps: 16,
                 device: DeviceKind::Wgpu,
+                ..Self::preset(Preset::Cpu)
             },
         }
     }
@@ -313,6 +311,23 @@ impl RunConfig {
                 self.ddim_steps, self.train_timesteps
             ));
         }
+        if let Some(p) = &self.pretrained {
+            if !matches!(self.encoder, EncoderKind::Pretrain | EncoderKind::PretrainFa) {
+                return bad(format!(
+                    "--pretrained {} needs --encoder pretrain or pretrain-fa",
+                    p.display()
+                ));
+            }
+            if !p.is_file() {
+                return bad(format!("{}: no such file (torchvision weights)", p.display()));
+            }
+            if self.cnn_width != 64 {
+                return bad(format!(
+                    "torchvision weights need the ResNet-18 width 64, this run has {}",
+                    self.cnn_width
+                ));
+            }
+        }
         Ok(())
     }
 
@@ -337,11 +352,45 @@ impl RunConfig {
         let enc = match self.encoder {
             EncoderKind::Equi => format!("equi-c{}", self.group_order),
             EncoderKind::Cnn => "cnn".into(),
+            EncoderKind::Pretrain => "pretrain".into(),
+            EncoderKind::PretrainFa => format!("pretrain-fa-c{}", self.group_order),
         };
         let obs = match self.observation {
             ObservationKind::InHand => "in-hand",
             ObservationKind::InHandExternal => "in-hand+external",
         };
         format!("{}-{enc}-{obs}", self.actions.to_possible_value().expect("named").get_name())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_validate_and_the_paper_preset_has_the_papers_values() {
+        let cpu = RunConfig::preset(Preset::Cpu);
+        cpu.validate().unwrap();
+        assert_eq!(cpu.method(), "rel-equi-c8-in-hand");
+        let p = RunConfig::preset(Preset::Paper);
+        p.validate().unwrap();
+        assert_eq!((p.horizon, p.n_obs_steps, p.n_action_steps, p.batch_size), (16, 2, 8, 64));
+        assert_eq!((p.resolution, p.crop, p.step_embed_dim, p.train_timesteps), (84, 76, 128, 100));
+        assert_eq!(p.down_dims, [512, 1024, 2048]);
+        assert_eq!((p.lr, p.warmup_steps, p.sampler), (1e-4, 500, SamplerKind::Ddpm));
+        assert_eq!(p.equi_fields, [8, 8, 16, 32, 64, 128]);
+    }
+
+    #[test]
+    fn bad_values_are_refused_with_the_value() {
+        let mut c = RunConfig::preset(Preset::Cpu);
+        c.horizon = 4;
+        assert!(c.validate().unwrap_err().to_string().contains("horizon 4"));
+        let mut c = RunConfig::preset(Preset::Cpu);
+        c.group_order = 3;
+        assert!(c.validate().unwrap_err().to_string().contains("group order 3"));
+        let mut c = RunConfig::preset(Preset::Cpu);
+        c.pretrained = Some("/no/weights.pth".into());
+        assert!(c.validate().unwrap_err().to_string().contains("needs --encoder pretrain"));
     }
 }

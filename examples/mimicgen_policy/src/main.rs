@@ -150,6 +150,9 @@ struct Options {
     /// U-Net widths, e.g. 64,128,256.
     #[arg(long, value_delimiter = ',')]
     down_dims: Option<Vec<usize>>,
+    /// torchvision ResNet-18 weights (resnet18-f37072fd.pth) for --encoder pretrain/pretrain-fa.
+    #[arg(long)]
+    pretrained: Option<PathBuf>,
 }
 
 fn parse_task(s: &str) -> std::result::Result<TaskKind, String> {
@@ -183,6 +186,10 @@ impl Options {
             eval_every,
             down_dims
         );
+        if self.pretrained.is_some() {
+            c.pretrained = self.pretrained.clone();
+            c.cnn_width = 64;
+        }
         if let Some(k) = self.task {
             c.task.kind = k;
         }

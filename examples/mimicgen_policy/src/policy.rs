@@ -10,7 +10,7 @@ use diffusion::unet::ConditionalUnet1dConfig;
 use equi_core::se3::ProprioRepresentation;
 use equi_nn::encoder::{
     EquiResNetEncoder, EquiResNetEncoderConfig, FeatureRepresentation, ImageEncoder,
-    ResNetCnnEncoder, ResNetCnnEncoderConfig,
+    PretrainedFaEncoder, PretrainedFaEncoderConfig, ResNetCnnEncoder, ResNetCnnEncoderConfig,
 };
 
 use crate::config::{EncoderKind, RunConfig, SamplerKind};
@@ -23,6 +23,9 @@ pub enum Encoder {
     Equi(EquiResNetEncoder),
     /// The CNN baseline.
     Cnn(ResNetCnnEncoder),
+    /// ResNet + AttentionPool2d, Frame-Averaged over C_N (C_1 for plain `pretrain`); it
+    /// takes images in [0, 1].
+    Pretrained(PretrainedFaEncoder),
 }
 
 impl ImageEncoder for Encoder {
@@ -30,6 +33,7 @@ impl ImageEncoder for Encoder {
         match self {
             Self::Equi(e) => e.encode(images),
             Self::Cnn(e) => e.encode(images),
+            Self::Pretrained(e) => e.encode((images + 1.0) / 2.0),
         }
     }
 
@@ -37,6 +41,7 @@ impl ImageEncoder for Encoder {
         match self {
             Self::Equi(e) => e.output(),
             Self::Cnn(e) => e.output(),
+            Self::Pretrained(e) => e.output(),
         }
     }
 }
@@ -84,6 +89,27 @@ pub fn encoder(config: &RunConfig, device: &Device) -> Result<Encoder> {
                 .init(device)
                 .map_err(nn)?,
         ),
+        EncoderKind::Pretrain | EncoderKind::PretrainFa => {
+            if config.channels() != 3 {
+                return Err(Error::Invalid(format!(
+                    "{}: the pretrained encoders take the eye-in-hand camera only",
+                    config.method()
+                )));
+            }
+            let n = if config.encoder == EncoderKind::Pretrain { 1 } else { config.group_order };
+            let e = PretrainedFaEncoderConfig::new()
+                .with_group_order(n)
+                .with_input_size(config.crop)
+                .with_crop_size(config.crop)
+                .with_width(config.cnn_width)
+                .with_features(8 * config.cnn_width)
+                .init(device)
+                .map_err(nn)?;
+            Encoder::Pretrained(match &config.pretrained {
+                Some(p) => e.load_torchvision(p).map_err(nn)?,
+                None => e,
+            })
+        }
     })
 }
 

@@ -1,0 +1,180 @@
+//! The whole program with a tiny budget: generate, train, evaluate, report; evaluation of the
+//! checkpoint alone on another backend; and bad input (one clear line, non-zero exit, nothing
+//! overwritten). Success rates are not asserted: the budget is far too small to learn.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use mimicgen_policy::config::{EncoderKind, RunConfig};
+
+fn bin(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_mimicgen_policy"))
+        .args(args)
+        .output()
+        .expect("the binary runs")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn tmp(tag: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("equi-pipeline-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn png_size(path: &Path) -> (u32, u32) {
+    let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(path).unwrap()));
+    let reader =
+        decoder.read_info().unwrap_or_else(|e| panic!("{}: not a PNG: {e}", path.display()));
+    let info = reader.info();
+    (info.width, info.height)
+}
+
+fn gif_frames(path: &Path) -> usize {
+    let mut opts = gif::DecodeOptions::new();
+    opts.set_color_output(gif::ColorOutput::RGBA);
+    let mut d = opts.read_info(std::fs::File::open(path).unwrap()).unwrap();
+    let mut n = 0;
+    while d.read_next_frame().unwrap().is_some() {
+        n += 1;
+    }
+    n
+}
+
+const TINY: [&str; 12] = [
+    "--task",
+    "lift",
+    "--demos",
+    "3",
+    "--steps",
+    "4",
+    "--eval-every",
+    "2",
+    "--eval-episodes",
+    "2",
+    "--batch-size",
+    "4",
+];
+
+#[test]
+fn a_tiny_run_writes_every_report_file_and_its_checkpoint_evaluates_alone() {
+    let dir = tmp("run");
+    let out = dir.to_str().unwrap();
+    let o = bin(&[&["run", "--quiet", "--out", out][..], &TINY].concat());
+    assert!(o.status.success(), "run failed: {}", stderr(&o));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("rel-equi-c8-in-hand on lift D1: success"), "{stdout}");
+
+    let config = RunConfig::load(&dir.join("config.json")).unwrap();
+    assert_eq!((config.steps, config.demos, config.encoder), (4, 3, EncoderKind::Equi));
+    let metrics = std::fs::read_to_string(dir.join("metrics.jsonl")).unwrap();
+    assert_eq!(metrics.lines().count(), 4);
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["episodes"], 2);
+    assert_eq!(summary["train_steps"], 4);
+    let rate = summary["success_rate"].as_f64().unwrap();
+    let (lo, hi) = (
+        summary["success_ci95"][0].as_f64().unwrap(),
+        summary["success_ci95"][1].as_f64().unwrap(),
+    );
+    assert!((0.0..=1.0).contains(&rate) && lo <= rate && rate <= hi, "{summary}");
+    assert!(summary["chunk_latency_seconds"].as_f64().unwrap() > 0.0);
+    assert_eq!(summary["evaluations"].as_array().unwrap().len(), 2, "steps 2 and 4");
+    let md = std::fs::read_to_string(dir.join("summary.md")).unwrap();
+    assert!(md.contains("| success |") && md.contains("latency per action chunk"), "{md}");
+    assert_eq!(png_size(&dir.join("loss.png")), (720, 420));
+    assert_eq!(png_size(&dir.join("success.png")), (720, 420));
+    let frames = gif_frames(&dir.join("rollout.gif"));
+    assert!(frames > 8, "{frames} GIF frames");
+    for step in ["step-00000002", "step-00000004"] {
+        for f in ["config.json", "ema.bpk", "model.bpk", "optim.bpk"] {
+            assert!(dir.join(step).join(f).is_file(), "{step}/{f}");
+        }
+    }
+    assert!(!std::fs::read_dir(&dir).unwrap().any(|e| e
+        .unwrap()
+        .file_name()
+        .to_string_lossy()
+        .ends_with(".tmp")));
+
+    // The checkpoint alone (config and normalisers inside), on another backend.
+    let o = bin(&["eval", out, "--episodes", "2", "--device", "ndarray"]);
+    assert!(o.status.success(), "eval failed: {}", stderr(&o));
+    assert!(
+        String::from_utf8_lossy(&o.stdout).contains("success"),
+        "{}",
+        String::from_utf8_lossy(&o.stdout)
+    );
+
+    // A checkpoint whose weights do not match its configuration (another encoder).
+    let ckpt = dir.join("step-00000004");
+    let mut other = config.clone();
+    other.encoder = EncoderKind::Cnn;
+    other.save(&ckpt.join("config.json")).unwrap();
+    let o = bin(&["eval", ckpt.to_str().unwrap(), "--episodes", "1"]);
+    let e = stderr(&o);
+    assert!(!o.status.success() && e.lines().count() == 1, "{e}");
+    assert!(e.contains("ema.bpk") && e.contains("does not match") && e.contains("cnn"), "{e}");
+
+    // Another configuration into the same folder is refused; nothing is overwritten.
+    let before = std::fs::read(dir.join("summary.json")).unwrap();
+    let o = bin(&[&["run", "--quiet", "--out", out, "--encoder", "cnn"][..], &TINY].concat());
+    let e = stderr(&o);
+    assert!(!o.status.success() && e.contains("another configuration"), "{e}");
+    assert_eq!(std::fs::read(dir.join("summary.json")).unwrap(), before);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn bad_options_and_missing_files_are_one_clear_line() {
+    let dir = tmp("bad");
+    let out = dir.to_str().unwrap();
+    let o = bin(&["run", "--encoder", "vit", "--out", out]);
+    let e = stderr(&o);
+    assert!(
+        !o.status.success() && e.contains("invalid value 'vit'") && e.contains("--encoder"),
+        "{e}"
+    );
+    let o = bin(&["run", "--task", "stak", "--out", out]);
+    assert!(!o.status.success() && stderr(&o).contains("unknown task 'stak'"), "{}", stderr(&o));
+    let o = bin(&["run", "--dataset", "/no/such/file.hdf5", "--out", out]);
+    let e = stderr(&o);
+    assert!(
+        !o.status.success()
+            && e.lines().count() == 1
+            && e.contains("/no/such/file.hdf5: no such file"),
+        "{e}"
+    );
+    let o = bin(&["run", "--steps", "0", "--out", out]);
+    assert!(!o.status.success() && stderr(&o).contains("must all be >= 1"), "{}", stderr(&o));
+    assert!(!dir.exists(), "bad input creates nothing");
+    let o = bin(&["eval", "/no/such/run"]);
+    assert!(
+        !o.status.success() && stderr(&o).contains("neither a checkpoint nor a run folder"),
+        "{}",
+        stderr(&o)
+    );
+    let o = bin(&["inspect", "/no/such/file.hdf5"]);
+    assert!(!o.status.success() && stderr(&o).contains("no such file"), "{}", stderr(&o));
+}
+
+#[test]
+fn inspect_summarises_the_h5py_fixture() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/osc_delta.hdf5");
+    let o = bin(&["inspect", path.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let s = String::from_utf8_lossy(&o.stdout);
+    for want in [
+        "env: Stack_D1",
+        "demos: 3, steps: 16",
+        "mask/train: 2 demos",
+        "OscDelta",
+        "obs/robot0_eye_in_hand_image: [16, 16, 3] uint8",
+        "[6]",
+    ] {
+        assert!(s.contains(want), "missing '{want}' in:\n{s}");
+    }
+}

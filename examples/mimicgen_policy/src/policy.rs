@@ -16,8 +16,10 @@ use equi_nn::encoder::{
 use crate::config::{EncoderKind, RunConfig, SamplerKind};
 use crate::error::{Error, Result};
 
-/// The image encoders of the study behind one module.
+/// The image encoders of the study behind one module (a policy holds one, so the variants'
+/// sizes do not matter).
 #[derive(Module, Debug)]
+#[allow(clippy::large_enum_variant)]
 pub enum Encoder {
     /// The C_N-equivariant ResNet.
     Equi(EquiResNetEncoder),

@@ -165,7 +165,7 @@ fn turning_the_world_about_the_gripper_axis_rotates_the_image_by_90_degrees() {
         let mut checked = 0;
         let mut saw_image_change = false;
         while !env.done() {
-            if env.steps % 5 == 0 {
+            if env.steps.is_multiple_of(5) {
                 let turned = turn_about_gripper(&env.world);
                 let (old, new) = (view(&env.world, Overlay::None), view(&turned, Overlay::None));
                 assert_eq!(

@@ -9,6 +9,9 @@ use super::trajectory::builtin_env_args;
 use crate::expert::Expert;
 use crate::sim::{Env, EnvConfig};
 
+/// Per observation key: shape of one step, and the bytes or floats of every step.
+type Rows<'a> = BTreeMap<&'a str, (Vec<usize>, Vec<u8>, Vec<f64>)>;
+
 /// One expert episode: the recorded demo (observations before each action) and its outcome.
 pub struct Episode {
     /// The demo, named `demo_<seed>` until renumbered.
@@ -22,7 +25,7 @@ pub struct Episode {
 pub fn expert_episode(config: EnvConfig, seed: u64, record: bool) -> Episode {
     let mut env = Env::new(config, seed);
     let mut expert = Expert::new(&config.task, &env.world, seed);
-    let mut rows: BTreeMap<&str, (Vec<usize>, Vec<u8>, Vec<f64>)> = BTreeMap::new();
+    let mut rows: Rows<'_> = BTreeMap::new();
     let mut actions = Vec::new();
     let mut states = Vec::new();
     while !env.done() {
@@ -64,21 +67,12 @@ pub fn expert_episode(config: EnvConfig, seed: u64, record: bool) -> Episode {
     Episode { demo, success: env.success }
 }
 
-fn push_u8<'a>(
-    rows: &mut BTreeMap<&'a str, (Vec<usize>, Vec<u8>, Vec<f64>)>,
-    key: &'a str,
-    shape: &[usize],
-    v: &[u8],
-) {
+fn push_u8<'a>(rows: &mut Rows<'a>, key: &'a str, shape: &[usize], v: &[u8]) {
     let e = rows.entry(key).or_insert_with(|| (shape.to_vec(), vec![], vec![]));
     e.1.extend_from_slice(v);
 }
 
-fn push_f64<'a>(
-    rows: &mut BTreeMap<&'a str, (Vec<usize>, Vec<u8>, Vec<f64>)>,
-    key: &'a str,
-    v: &[f64],
-) {
+fn push_f64<'a>(rows: &mut Rows<'a>, key: &'a str, v: &[f64]) {
     let e = rows.entry(key).or_insert_with(|| (vec![v.len()], vec![], vec![]));
     e.2.extend_from_slice(v);
 }

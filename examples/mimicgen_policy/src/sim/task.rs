@@ -72,7 +72,7 @@ impl Task {
 
     /// The initial world of episode `seed`.
     pub fn spawn(&self, seed: u64) -> World {
-        let mut rng = StdRng::seed_from_u64(seed ^ 0x5eed_0f_e9_1d);
+        let mut rng = StdRng::seed_from_u64(seed ^ 0x005e_ed0f_e91d);
         let nominal = [Vector2::new(0.0, -0.08), Vector2::new(0.0, 0.08), Vector2::new(0.1, 0.0)];
         let n = self.num_cubes();
         let mut cubes: Vec<Cube> = Vec::with_capacity(n);

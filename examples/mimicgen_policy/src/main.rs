@@ -51,6 +51,15 @@ enum Command {
         #[arg(long, value_enum, default_value = "flex")]
         device: DeviceKind,
     },
+    /// Seconds per action chunk at batch 1 (encoder once + every denoising step) of the
+    /// configured policy, with random weights.
+    Latency {
+        #[command(flatten)]
+        opts: Options,
+        /// Calls to time (the median is reported).
+        #[arg(long, default_value_t = 3)]
+        reps: usize,
+    },
     /// Summarise a robomimic/MimicGen HDF5 file.
     Inspect {
         /// The file.
@@ -324,6 +333,22 @@ fn main_result(cli: Cli) -> Result<()> {
                 100.0 * lo,
                 100.0 * hi,
                 1000.0 * latency
+            );
+        }
+        Command::Latency { opts, reps } => {
+            let config = opts.config()?;
+            let device = config.device.device();
+            let p = config.proprio.representation().dim_per_step(2);
+            let policy =
+                mimicgen_policy::policy::build(&config, &[0.0; 10], &vec![0.0; p], &device)?;
+            let secs = mimicgen_policy::eval::chunk_latency(&policy, &config, reps, &device)?;
+            println!(
+                "{} ({:?} preset, {} parameters, {:?} sampler): {:.1} ms per action chunk at batch 1",
+                config.method(),
+                config.preset,
+                burn::module::Module::num_params(&policy),
+                config.sampler,
+                1000.0 * secs
             );
         }
         Command::Inspect { path } => inspect(&path)?,

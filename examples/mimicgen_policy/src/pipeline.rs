@@ -19,7 +19,7 @@ use crate::dataset::{hdf5, ActionFormat, Dataset, Trajectory};
 use crate::error::{Error, Result};
 use crate::eval::{chunk_latency, evaluate, Rollouts};
 use crate::policy::Policy;
-use crate::report::plot::{line_chart, Series};
+use crate::report::plot::{line_chart, Series, YAxis};
 use crate::report::summary::{wilson_95, EvalPoint, Summary};
 use crate::report::write_atomic;
 use crate::train::{train, Trained};
@@ -295,8 +295,9 @@ pub fn write_report(
     }
     write_atomic(&dir.join("summary.md"), md.as_bytes())?;
     let losses = read_losses(&dir.join("metrics.jsonl"))?;
+    let window = 25.max(losses.len() / 100);
     let smooth: Vec<(f64, f64)> = losses
-        .chunks(25.max(losses.len() / 100))
+        .chunks(window)
         .map(|c| {
             (
                 c.iter().map(|p| p.0 as f64).sum::<f64>() / c.len() as f64,
@@ -308,9 +309,9 @@ pub fn write_report(
         &dir.join("loss.png"),
         &format!("training loss, {}", s.method),
         "step",
-        "loss (mean of 25 steps)",
+        &format!("loss (mean of {window} steps)"),
         &[Series { label: "denoising MSE".into(), points: smooth }],
-        true,
+        YAxis::Log,
     )?;
     let pts: Vec<(f64, f64)> = s
         .evaluations
@@ -323,7 +324,7 @@ pub fn write_report(
         "step",
         "success (%)",
         &[Series { label: format!("{} episodes", config.eval_episodes), points: pts }],
-        false,
+        YAxis::Fixed(0.0, 100.0),
     )?;
     if !r.frames.is_empty() {
         crate::report::gif::save_rollout(

@@ -33,8 +33,24 @@ fn training_windows_match_what_evaluation_feeds_the_policy() {
         let path = dir.join("one.hdf5");
         mimicgen_policy::dataset::hdf5::write(&path, &ds).unwrap();
         let ds = mimicgen_policy::dataset::hdf5::read(&path).unwrap();
-        let t = Trajectory::from_demo(&path, &ds.demos[0], ActionFormat::detect(&ds), cfg.resolution, n_obs == 2).unwrap();
-        let b = WindowBatches::new(vec![t.clone()], window_spec(&cfg), cfg.horizon, cfg.n_action_steps, 1, cfg.crop, 0).unwrap();
+        let t = Trajectory::from_demo(
+            &path,
+            &ds.demos[0],
+            ActionFormat::detect(&ds),
+            cfg.resolution,
+            n_obs == 2,
+        )
+        .unwrap();
+        let b = WindowBatches::new(
+            vec![t.clone()],
+            window_spec(&cfg),
+            cfg.horizon,
+            cfg.n_action_steps,
+            1,
+            cfg.crop,
+            0,
+        )
+        .unwrap();
 
         // The same episode live (demo 0 of generate(.., seed 5) is episode 5 when it succeeds).
         let mut env = Env::new(cfg.env(), 5);
@@ -59,9 +75,16 @@ fn training_windows_match_what_evaluation_feeds_the_policy() {
             assert_eq!(b.steps(i).1[n_obs - 1], step);
             let (train_obs, train_actions) = b.gather(&[i], &[(off, off)], &device).unwrap();
             let (eval_obs, currents) = observation_batch(&cfg, &[&history], &device).unwrap();
-            assert_eq!(values(train_obs.images), values(eval_obs.images), "{actions:?} step {step}: images differ");
+            assert_eq!(
+                values(train_obs.images),
+                values(eval_obs.images),
+                "{actions:?} step {step}: images differ"
+            );
             let (p, q) = (values(train_obs.proprio), values(eval_obs.proprio));
-            assert!(p.iter().zip(&q).all(|(a, b)| (a - b).abs() < 1e-6), "step {step}: proprio {p:?} vs {q:?}");
+            assert!(
+                p.iter().zip(&q).all(|(a, b)| (a - b).abs() < 1e-6),
+                "step {step}: proprio {p:?} vs {q:?}"
+            );
             // Decoding the encoded window at the live pose gives the recorded targets.
             let mut flat = values(train_actions);
             cfg.actions.representation().decode_batch(&currents, &mut flat, cfg.horizon).unwrap();
@@ -69,7 +92,10 @@ fn training_windows_match_what_evaluation_feeds_the_policy() {
             for (k, &s) in steps.iter().enumerate() {
                 let want = t.actions[s].0.action10(t.actions[s].1);
                 for d in 0..10 {
-                    assert!((flat[k * 10 + d] as f64 - want[d]).abs() < 1e-4, "step {step} horizon {k} [{d}]");
+                    assert!(
+                        (flat[k * 10 + d] as f64 - want[d]).abs() < 1e-4,
+                        "step {step} horizon {k} [{d}]"
+                    );
                 }
             }
             checked += 1;

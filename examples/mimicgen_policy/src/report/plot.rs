@@ -28,6 +28,16 @@ fn plot_err(path: &Path) -> impl Fn(String) -> Error + '_ {
     move |e| Error::Invalid(format!("drawing {}: {e}", path.display()))
 }
 
+/// A tick label with as many decimals as its magnitude needs.
+fn tick(v: f64) -> String {
+    match v.abs() {
+        a if a >= 10.0 || a == 0.0 => format!("{v:.0}"),
+        a if a >= 1.0 => format!("{v:.1}"),
+        a if a >= 0.1 => format!("{v:.2}"),
+        _ => format!("{v:.3}"),
+    }
+}
+
 /// One named line.
 pub struct Series {
     /// Legend text.
@@ -39,15 +49,27 @@ pub struct Series {
 const COLORS: [RGBColor; 4] =
     [RGBColor(31, 119, 180), RGBColor(255, 127, 14), RGBColor(44, 160, 44), RGBColor(214, 39, 40)];
 
-/// A line chart (`log_y`: logarithmic y axis) saved as PNG.
+/// The y axis of a line chart.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum YAxis {
+    /// Linear, fitted to the data.
+    Linear,
+    /// Linear over a fixed range.
+    Fixed(f64, f64),
+    /// Logarithmic, fitted to the data.
+    Log,
+}
+
+/// A line chart saved as PNG.
 pub fn line_chart(
     path: &Path,
     title: &str,
     x_label: &str,
     y_label: &str,
     series: &[Series],
-    log_y: bool,
+    y_axis: YAxis,
 ) -> Result<()> {
+    let log_y = y_axis == YAxis::Log;
     font();
     let (w, h) = (720u32, 420u32);
     let mut buf = vec![255u8; (w * h * 3) as usize];
@@ -66,6 +88,8 @@ pub fn line_chart(
     if log_y {
         y0 = y0.max(1e-6) * 0.8;
         y1 = y1.max(y0 * 2.0) * 1.2;
+    } else if let YAxis::Fixed(lo, hi) = y_axis {
+        (y0, y1) = (lo, hi);
     } else {
         let pad = ((y1 - y0) * 0.05).max(0.01);
         (y0, y1) = (y0 - pad, y1 + pad);
@@ -83,6 +107,9 @@ pub fn line_chart(
                     .configure_mesh()
                     .x_desc(x_label)
                     .y_desc(y_label)
+                    .x_label_formatter(&|v| format!("{v:.0}"))
+                    .y_label_formatter(&|v| tick(*v))
+                    .light_line_style(RGBColor(238, 238, 238))
                     .label_style((FAMILY, 13))
                     .draw()
                     .map_err(|x| e(x.to_string()))?;

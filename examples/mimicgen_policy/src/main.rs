@@ -132,6 +132,12 @@ struct Options {
     /// Proprioception frame.
     #[arg(long, value_enum)]
     proprio: Option<ProprioKind>,
+    /// Eye-in-hand field of view in degrees.
+    #[arg(long)]
+    fov_deg: Option<f64>,
+    /// Rendered image size (the crop follows: resolution - 4).
+    #[arg(long)]
+    resolution: Option<usize>,
     /// N of C_N (1, 2, 4, 8, 16).
     #[arg(long)]
     group_order: Option<usize>,
@@ -195,6 +201,10 @@ impl Options {
             eval_every,
             down_dims
         );
+        if let Some(r) = self.resolution {
+            c.crop = r.saturating_sub(c.resolution - c.crop);
+            c.resolution = r;
+        }
         if self.pretrained.is_some() {
             c.pretrained = self.pretrained.clone();
             c.cnn_width = 64;

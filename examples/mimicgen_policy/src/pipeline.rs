@@ -190,6 +190,12 @@ pub fn run(
     let (train_set, valid_set, _) = load_trajectories(&data_path, config)?;
     let device = config.device.device();
     let builtin = dataset.is_none();
+    // Offline metrics use the validation demos, or the training demos in a file without them.
+    let (offline_split, offline_set) = match (builtin, valid_set.is_empty()) {
+        (true, _) => ("valid", vec![]),
+        (false, false) => ("valid", valid_set),
+        (false, true) => ("train", train_set.clone()),
+    };
     let episodes = config.eval_episodes;
     let trained: Trained = train(config, train_set, dir, progress, |step, policy, _| {
         if !builtin || step == config.steps {
@@ -211,7 +217,10 @@ pub fn run(
     } else {
         (
             Rollouts::default(),
-            Some(offline_action_error(&trained.policy, config, &valid_set, &device)?),
+            Some((
+                offline_action_error(&trained.policy, config, &offline_set, &device)?,
+                offline_split,
+            )),
         )
     };
     let eval_seconds = start.elapsed().as_secs_f64();
@@ -273,25 +282,29 @@ fn summarise(
     })
 }
 
-/// Writes summary.json, summary.md, loss.png, success.png and rollout.gif.
+/// Writes summary.json, summary.md, loss.png, and (after closed-loop evaluations)
+/// success.png and rollout.gif.
 pub fn write_report(
     dir: &Path,
     s: &Summary,
     r: &Rollouts,
     config: &RunConfig,
-    offline: Option<f64>,
+    offline: Option<(f64, &str)>,
 ) -> Result<()> {
     let mut json = serde_json::to_value(s).expect("serialisable");
-    if let Some(e) = offline {
+    if let Some((e, split)) = offline {
         json["offline_position_error_m"] = serde_json::json!(e);
+        json["offline_split"] = serde_json::json!(split);
     }
     write_atomic(
         &dir.join("summary.json"),
         serde_json::to_string_pretty(&json).expect("json").as_bytes(),
     )?;
     let mut md = s.markdown();
-    if let Some(e) = offline {
-        md.push_str(&format!("\nOffline: mean position error of the first executed action on validation demos: {:.4} m\n", e));
+    if let Some((e, split)) = offline {
+        md.push_str(&format!(
+            "\nOffline: mean position error of the first executed action on the {split} demos: {e:.4} m\n"
+        ));
     }
     write_atomic(&dir.join("summary.md"), md.as_bytes())?;
     let losses = read_losses(&dir.join("metrics.jsonl"))?;
@@ -318,14 +331,16 @@ pub fn write_report(
         .iter()
         .map(|e| (e.step as f64, 100.0 * e.successes as f64 / e.episodes.max(1) as f64))
         .collect();
-    line_chart(
-        &dir.join("success.png"),
-        &format!("success over training, {} {}", s.method, s.task),
-        "step",
-        "success (%)",
-        &[Series { label: format!("{} episodes", config.eval_episodes), points: pts }],
-        YAxis::Fixed(0.0, 100.0),
-    )?;
+    if !pts.is_empty() {
+        line_chart(
+            &dir.join("success.png"),
+            &format!("success over training, {} {}", s.method, s.task),
+            "step",
+            "success (%)",
+            &[Series { label: format!("{} episodes", config.eval_episodes), points: pts }],
+            YAxis::Fixed(0.0, 100.0),
+        )?;
+    }
     if !r.frames.is_empty() {
         crate::report::gif::save_rollout(
             &dir.join("rollout.gif"),

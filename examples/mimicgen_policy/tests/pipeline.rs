@@ -178,3 +178,95 @@ fn inspect_summarises_the_h5py_fixture() {
         assert!(s.contains(want), "missing '{want}' in:\n{s}");
     }
 }
+
+#[test]
+fn a_dataset_file_trains_with_offline_metrics_and_generate_never_overwrites() {
+    let dir = tmp("dataset");
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("demos.hdf5");
+    let f = file.to_str().unwrap();
+    let o = bin(&["generate", "--task", "lift", "--demos", "4", "--output", f]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let before = std::fs::read(&file).unwrap();
+    let o = bin(&["generate", "--task", "lift", "--demos", "2", "--output", f]);
+    assert!(
+        !o.status.success() && stderr(&o).contains("nothing was overwritten"),
+        "{}",
+        stderr(&o)
+    );
+    assert_eq!(std::fs::read(&file).unwrap(), before);
+    let out = dir.join("run");
+    let o = bin(&[
+        "run",
+        "--quiet",
+        "--dataset",
+        f,
+        "--out",
+        out.to_str().unwrap(),
+        "--task",
+        "lift",
+        "--steps",
+        "3",
+        "--eval-every",
+        "0",
+        "--batch-size",
+        "4",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let err = summary["offline_position_error_m"].as_f64().unwrap();
+    assert!(err.is_finite() && err > 0.0, "{summary}");
+    assert_eq!(summary["offline_split"], "train", "4 demos leave no validation demo");
+    assert_eq!(summary["episodes"], 0, "no closed-loop episodes without a matching environment");
+    assert!(std::fs::read_to_string(out.join("summary.md")).unwrap().contains("Offline"));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_sweep_writes_its_table_and_chart_and_resumes_without_rerunning() {
+    let dir = tmp("sweep");
+    let out = dir.to_str().unwrap();
+    let args = [
+        "sweep",
+        "--out",
+        out,
+        "--methods",
+        "rel:cnn",
+        "abs:cnn",
+        "--seeds",
+        "1",
+        "--task",
+        "lift",
+        "--demos",
+        "2",
+        "--steps",
+        "2",
+        "--eval-every",
+        "0",
+        "--eval-episodes",
+        "1",
+        "--batch-size",
+        "2",
+    ];
+    let o = bin(&args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let table = std::fs::read_to_string(dir.join("table.md")).unwrap();
+    assert!(
+        table.contains("| rel-cnn-in-hand | 1/1 |") && table.contains("| abs-cnn-in-hand | 1/1 |"),
+        "{table}"
+    );
+    assert!(png_size(&dir.join("success.png")).0 > 0);
+    let summary = dir.join("rel-cnn-in-hand/seed-0/summary.json");
+    let stamp = std::fs::metadata(&summary).unwrap().modified().unwrap();
+    let o = bin(&args);
+    assert!(
+        o.status.success() && !stderr(&o).contains("sweep: "),
+        "finished cells are not re-run: {}",
+        stderr(&o)
+    );
+    assert_eq!(std::fs::metadata(&summary).unwrap().modified().unwrap(), stamp);
+    let o = bin(&["sweep", "--out", out, "--methods", "rel:vit"]);
+    assert!(!o.status.success() && stderr(&o).contains("unknown encoder 'vit'"), "{}", stderr(&o));
+    let _ = std::fs::remove_dir_all(&dir);
+}

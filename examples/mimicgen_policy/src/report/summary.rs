@@ -113,7 +113,11 @@ impl Summary {
         for e in &self.evaluations {
             s.push_str(&format!("| {} | {}/{} |\n", e.step, e.successes, e.episodes));
         }
-        s.push_str("\n![loss](loss.png) ![success](success.png)\n\n![rollout](rollout.gif)\n");
+        if self.evaluations.is_empty() {
+            s.push_str("\n![loss](loss.png)\n");
+        } else {
+            s.push_str("\n![loss](loss.png) ![success](success.png)\n\n![rollout](rollout.gif)\n");
+        }
         s
     }
 }

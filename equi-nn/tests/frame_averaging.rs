@@ -45,6 +45,39 @@ fn dev() -> Device {
     Device::flex()
 }
 
+/// Replaces every parameter by deterministic uniform values of the same standard deviation
+/// (tensors with none, such as norm affines, are kept), so that a test does not depend on the
+/// device RNG that parallel tests share.
+struct Reinit(u64);
+
+impl burn::module::ModuleMapper for Reinit {
+    fn map_float<const D: usize>(
+        &mut self,
+        p: burn::module::Param<Tensor<D>>,
+    ) -> burn::module::Param<Tensor<D>> {
+        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut s = self.0;
+        p.map(|t| {
+            let dims = t.dims();
+            let vals: Vec<f32> = t.clone().into_data().try_to_vec().unwrap();
+            let n = vals.len() as f32;
+            let mean = vals.iter().sum::<f32>() / n;
+            let std = (vals.iter().map(|v| (v - mean).powi(2)).sum::<f32>() / n).sqrt();
+            if std == 0.0 {
+                return t;
+            }
+            let a = 3f32.sqrt() * std;
+            let new: Vec<f32> = (0..vals.len())
+                .map(|_| {
+                    s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                    ((s >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0) * a
+                })
+                .collect();
+            Tensor::from_data(TensorData::new(new, dims), &t.device())
+        })
+    }
+}
+
 fn rel(a: Tensor<2>, b: Tensor<2>) -> f32 {
     let scale = b.clone().abs().max().into_scalar::<f32>();
     (a - b).abs().max().into_scalar::<f32>() / scale.max(1e-12)
@@ -163,18 +196,26 @@ fn error_at_45<E: ImageEncoder>(fa: &FrameAveraging<E>, size: usize, d: &Device)
 
 #[test]
 fn frame_averaging_at_45_degrees_is_within_2_percent() {
+    // Five fixed initialisations of each module (the error depends on the weights).
     let d = dev();
-    let mlp =
-        FrameAveraging::new(PixelMlp::new(3 * 33 * 33, 16, &d), 8, FrameAveragingMode::Regular)
-            .unwrap();
-    let err = error_at_45(&mlp, 33, &d);
-    println!("FA(MLP) at 45 degrees: {:.3}%", 100.0 * err);
-    assert!(err < 0.02, "MLP: {:.3}%", 100.0 * err);
-    let resnet = ResNetCnnEncoderConfig::new().with_width(8).with_features(16).init(&d).unwrap();
-    let fa = FrameAveraging::new(resnet, 8, FrameAveragingMode::Regular).unwrap();
-    let err = error_at_45(&fa, 65, &d);
-    println!("FA(ResNet) at 45 degrees: {:.3}%", 100.0 * err);
-    assert!(err < 0.02, "ResNet: {:.3}%", 100.0 * err);
+    for seed in 0..5 {
+        let mlp = PixelMlp::new(3 * 33 * 33, 16, &d).map(&mut Reinit(seed));
+        let mlp = FrameAveraging::new(mlp, 8, FrameAveragingMode::Regular).unwrap();
+        let err = error_at_45(&mlp, 33, &d);
+        println!("FA(MLP) at 45 degrees, init {seed}: {:.3}%", 100.0 * err);
+        assert!(err < 0.02, "MLP init {seed}: {:.3}%", 100.0 * err);
+        let resnet =
+            ResNetCnnEncoderConfig::new().with_width(8).with_features(16).init(&d).unwrap();
+        let fa = FrameAveraging::new(
+            resnet.map(&mut Reinit(100 + seed)),
+            8,
+            FrameAveragingMode::Regular,
+        )
+        .unwrap();
+        let err = error_at_45(&fa, 65, &d);
+        println!("FA(ResNet) at 45 degrees, init {seed}: {:.3}%", 100.0 * err);
+        assert!(err < 0.02, "ResNet init {seed}: {:.3}%", 100.0 * err);
+    }
 }
 
 #[test]

@@ -465,8 +465,10 @@ fn write_sweep_table(
             0.0
         };
         let per: Vec<String> = rates.iter().map(|r| format!("{r:.0}")).collect();
+        let cell =
+            if rates.is_empty() { "not run yet".into() } else { format!("{mean:.1} +- {se:.1}") };
         md.push_str(&format!(
-            "| {} | {}/{seeds} | {mean:.1} +- {se:.1} | {} |\n",
+            "| {} | {}/{seeds} | {cell} | {} |\n",
             c.method(),
             rates.len(),
             per.join(", ")

@@ -133,6 +133,6 @@ mod tests {
         assert!((lo - 0.6696).abs() < 1e-3 && (hi - 0.8876).abs() < 1e-3, "{lo} {hi}");
         let (lo, hi) = wilson_95(0, 50);
         assert!(lo == 0.0 && (hi - 0.0713).abs() < 1e-3, "{hi}");
-        assert_eq!(wilson_95(50, 50).1, 1.0);
+        assert!((wilson_95(50, 50).1 - 1.0).abs() < 1e-12);
     }
 }

@@ -348,9 +348,7 @@ fn main_result(cli: Cli) -> Result<()> {
         Command::Latency { opts, reps } => {
             let config = opts.config()?;
             let device = config.device.device();
-            let p = config.proprio.representation().dim_per_step(2);
-            let policy =
-                mimicgen_policy::policy::build(&config, &[0.0; 10], &vec![0.0; p], &device)?;
+            let policy = mimicgen_policy::policy::untrained(&config, &device)?;
             let secs = mimicgen_policy::eval::chunk_latency(&policy, &config, reps, &device)?;
             println!(
                 "{} ({:?} preset, {} parameters, {:?} sampler): {:.1} ms per action chunk at batch 1",

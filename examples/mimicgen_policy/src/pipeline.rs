@@ -225,9 +225,11 @@ pub fn run(
     };
     let eval_seconds = start.elapsed().as_secs_f64();
     let latency = chunk_latency(&trained.policy, config, 5, &device)?;
+    let losses = read_losses(&dir.join("metrics.jsonl"))?;
     let summary = summarise(
         config,
         dir,
+        &losses,
         &trained,
         &rollouts,
         generate_seconds,
@@ -235,7 +237,7 @@ pub fn run(
         latency,
         wall.elapsed().as_secs_f64(),
     )?;
-    write_report(dir, &summary, &rollouts, config, offline)?;
+    write_report(dir, &losses, &summary, &rollouts, config, offline)?;
     Ok(summary)
 }
 
@@ -243,6 +245,7 @@ pub fn run(
 fn summarise(
     config: &RunConfig,
     dir: &Path,
+    losses: &[(usize, f64)],
     trained: &Trained,
     r: &Rollouts,
     generate_seconds: f64,
@@ -250,7 +253,6 @@ fn summarise(
     latency: f64,
     wall: f64,
 ) -> Result<Summary> {
-    let losses = read_losses(&dir.join("metrics.jsonl"))?;
     let tail = &losses[losses.len().saturating_sub(50)..];
     let final_loss = tail.iter().map(|l| l.1).sum::<f64>() / tail.len().max(1) as f64;
     let ok: Vec<usize> =
@@ -286,6 +288,7 @@ fn summarise(
 /// success.png and rollout.gif.
 pub fn write_report(
     dir: &Path,
+    losses: &[(usize, f64)],
     s: &Summary,
     r: &Rollouts,
     config: &RunConfig,
@@ -307,7 +310,6 @@ pub fn write_report(
         ));
     }
     write_atomic(&dir.join("summary.md"), md.as_bytes())?;
-    let losses = read_losses(&dir.join("metrics.jsonl"))?;
     let window = 25.max(losses.len() / 100);
     let smooth: Vec<(f64, f64)> = losses
         .chunks(window)

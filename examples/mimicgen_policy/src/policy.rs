@@ -166,6 +166,14 @@ pub fn build(
     Ok(policy_config(config).init(encoder(config, device)?, a, q, device)?)
 }
 
+/// The configured policy with random weights and shape-correct placeholder normalisers: the
+/// skeleton a checkpoint is loaded into (its normalisers are part of the record), or a model
+/// to time.
+pub fn untrained(config: &RunConfig, device: &Device) -> Result<Policy> {
+    let p = config.proprio.representation().dim_per_step(2);
+    build(config, &[0.0; 10], &vec![0.0; p], device)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

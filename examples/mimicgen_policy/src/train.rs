@@ -111,9 +111,7 @@ pub fn load_checkpoint(dir: &Path, device: &Device) -> Result<(RunConfig, Policy
         )));
     }
     let config = RunConfig::load(&cfg_path)?;
-    let p = config.proprio.representation().dim_per_step(2);
-    // Shape-correct placeholders; the fitted normalisers are part of the loaded record.
-    let skeleton = policy::build(&config, &[0.0; 10], &vec![0.0; p], device)?;
+    let skeleton = policy::untrained(&config, device)?;
     let ema = dir.join("ema.bpk");
     let policy = skeleton.try_load_file(&ema).map_err(|e| Error::Dataset {
         path: ema.clone(),

@@ -2,6 +2,10 @@
 //! down_dims [512, 1024, 2048] with a 2066-D condition (Equi Enc; 307 M parameters in PyTorch)
 //! and [256, 512, 1024] with 530 (pretrained encoders), DDPM-100 and DDIM-16.
 //! PyTorch on the same 2-core machine: 10.1 s and 2.9 s for DDPM-100.
+//!
+//! `prepared`: [`ConditionalUnet1d::prepare`] once per chunk (weights laid out once, FiLM's
+//! global half computed once, its step half tabulated), as `DiffusionPolicy` samples.
+//! `plain`: `forward` per denoising step (everything redone each step), DDIM-16 only.
 
 use std::time::Duration;
 
@@ -13,7 +17,7 @@ use diffusion::unet::ConditionalUnet1dConfig;
 fn bench(c: &mut Criterion) {
     let dev = Device::flex();
     let mut g = c.benchmark_group("unet_sampling_batch1");
-    g.sample_size(10).measurement_time(Duration::from_secs(30));
+    g.sample_size(10).measurement_time(Duration::from_secs(20));
     for (name, dims, cond) in [
         ("512-1024-2048", vec![512, 1024, 2048], 2066),
         ("256-512-1024", vec![256, 512, 1024], 530),
@@ -26,19 +30,32 @@ fn bench(c: &mut Criterion) {
         let ddpm = DdpmSchedulerConfig::new().init().unwrap();
         let ddim = DdimSchedulerConfig::new().init(16).unwrap();
         let cond_t = Tensor::<2>::random([1, cond], Distribution::Default, &dev);
-        g.bench_function(format!("{name}_ddpm100"), |b| {
+        let noise = || Tensor::<3>::random([1, 16, 10], Distribution::Normal(0.0, 1.0), &dev);
+        g.bench_function(format!("{name}_ddpm100_prepared"), |b| {
             b.iter(|| {
-                let mut x = Tensor::<3>::random([1, 16, 10], Distribution::Normal(0.0, 1.0), &dev);
+                let net = unet.prepare(ddpm.timesteps(), Some(cond_t.clone())).unwrap();
+                let mut x = noise();
                 for &t in ddpm.timesteps() {
-                    let eps = unet.forward(x.clone(), &[t as f32], Some(cond_t.clone())).unwrap();
+                    let eps = net.forward(x.clone(), t).unwrap();
                     x = ddpm.step(eps, t, x, None).unwrap().prev_sample;
                 }
                 x.into_data()
             })
         });
-        g.bench_function(format!("{name}_ddim16"), |b| {
+        g.bench_function(format!("{name}_ddim16_prepared"), |b| {
             b.iter(|| {
-                let mut x = Tensor::<3>::random([1, 16, 10], Distribution::Normal(0.0, 1.0), &dev);
+                let net = unet.prepare(ddim.timesteps(), Some(cond_t.clone())).unwrap();
+                let mut x = noise();
+                for &t in ddim.timesteps() {
+                    let eps = net.forward(x.clone(), t).unwrap();
+                    x = ddim.step(eps, t, x, 0.0, None).unwrap().prev_sample;
+                }
+                x.into_data()
+            })
+        });
+        g.bench_function(format!("{name}_ddim16_plain"), |b| {
+            b.iter(|| {
+                let mut x = noise();
                 for &t in ddim.timesteps() {
                     let eps = unet.forward(x.clone(), &[t as f32], Some(cond_t.clone())).unwrap();
                     x = ddim.step(eps, t, x, 0.0, None).unwrap().prev_sample;

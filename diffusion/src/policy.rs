@@ -273,16 +273,16 @@ impl<E: ImageEncoder + Module> DiffusionPolicy<E> {
         );
         match &self.ddim {
             None => {
+                let unet = self.unet.prepare(self.scheduler.timesteps(), Some(cond))?;
                 for &t in self.scheduler.timesteps() {
-                    let pred =
-                        self.unet.forward(x.clone(), &vec![t as f32; b], Some(cond.clone()))?;
+                    let pred = unet.forward(x.clone(), t)?;
                     x = self.scheduler.step(pred, t, x, None)?.prev_sample;
                 }
             }
             Some(ddim) => {
+                let unet = self.unet.prepare(ddim.timesteps(), Some(cond))?;
                 for &t in ddim.timesteps() {
-                    let pred =
-                        self.unet.forward(x.clone(), &vec![t as f32; b], Some(cond.clone()))?;
+                    let pred = unet.forward(x.clone(), t)?;
                     x = ddim.step(pred, t, x, 0.0, None)?.prev_sample;
                 }
             }

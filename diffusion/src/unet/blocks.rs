@@ -4,6 +4,8 @@
 //! - `ConditionalResidualBlock1d`: two Conv1dBlocks with FiLM between them
 //!   (`Mish -> Linear(cond) -> scale * x + bias`, or `x + bias` without scale), plus a 1x1
 //!   residual conv when the widths differ;
+//! - `ResidualBlockConvs`: a block's convolutions as [`MatmulConv1d`]s, built once per forward
+//!   (training) or once per action chunk (sampling);
 //! - `sinusoidal_embedding`: `[sin(t w_i), cos(t w_i)]`, `w_i = exp(-i ln(10000) / (half - 1))`.
 
 use burn::module::Module;
@@ -11,6 +13,8 @@ use burn::nn::conv::{Conv1d, Conv1dConfig};
 use burn::nn::{GroupNorm, GroupNormConfig, Linear, LinearConfig, PaddingConfig1d};
 use burn::tensor::activation::mish;
 use burn::tensor::{Device, Tensor, TensorData};
+
+use super::matmul_conv::MatmulConv1d;
 
 /// Conv1d -> GroupNorm -> Mish.
 #[derive(Module, Debug)]
@@ -35,6 +39,31 @@ impl Conv1dBlock {
     /// `[B, cin, T] -> [B, cout, T]`.
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
         mish(self.norm.forward(self.conv.forward(x)))
+    }
+
+    /// [`Self::forward`] with `conv` (this block's conv as a matrix product).
+    pub fn forward_with(&self, conv: &MatmulConv1d, x: Tensor<3>) -> Tensor<3> {
+        mish(self.norm.forward(conv.forward(x)))
+    }
+}
+
+/// The convolutions of a [`ConditionalResidualBlock1d`] as matrix products.
+#[derive(Clone, Debug)]
+pub struct ResidualBlockConvs {
+    blocks: [MatmulConv1d; 2],
+    residual: Option<MatmulConv1d>,
+}
+
+impl ResidualBlockConvs {
+    /// `block`'s current weights, laid out for matrix products.
+    pub fn of(block: &ConditionalResidualBlock1d) -> crate::Result<Self> {
+        Ok(Self {
+            blocks: [
+                MatmulConv1d::from_conv1d(&block.blocks[0].conv)?,
+                MatmulConv1d::from_conv1d(&block.blocks[1].conv)?,
+            ],
+            residual: block.residual_conv.as_ref().map(MatmulConv1d::from_conv1d).transpose()?,
+        })
     }
 }
 
@@ -76,9 +105,25 @@ impl ConditionalResidualBlock1d {
     }
 
     /// `x: [B, cin, T]`, `cond: [B, cond_dim]` -> `[B, cout, T]`.
-    pub fn forward(&self, x: Tensor<3>, cond: Tensor<2>) -> Tensor<3> {
-        let out = self.blocks[0].forward(x.clone());
-        let embed = self.cond_encoder.forward(mish(cond));
+    pub fn forward(&self, x: Tensor<3>, cond: Tensor<2>) -> crate::Result<Tensor<3>> {
+        Ok(self.forward_with(&ResidualBlockConvs::of(self)?, x, self.film(cond)))
+    }
+
+    /// The FiLM projection `Linear(Mish(cond))`: `[B, cond_dim] -> [B, cout]` (bias only) or
+    /// `[B, 2 cout]` (scale, then bias).
+    pub fn film(&self, cond: Tensor<2>) -> Tensor<2> {
+        self.cond_encoder.forward(mish(cond))
+    }
+
+    /// The block on `x: [B, cin, T]` with its convolutions `convs` and FiLM values `film`
+    /// (`[B or 1, cout or 2 cout]`, see [`Self::film`]).
+    pub fn forward_with(
+        &self,
+        convs: &ResidualBlockConvs,
+        x: Tensor<3>,
+        embed: Tensor<2>,
+    ) -> Tensor<3> {
+        let out = self.blocks[0].forward_with(&convs.blocks[0], x.clone());
         let b = embed.dims()[0];
         let c = self.out_channels;
         let out = if self.scale {
@@ -89,8 +134,8 @@ impl ConditionalResidualBlock1d {
         } else {
             out + embed.reshape([b, c, 1])
         };
-        let out = self.blocks[1].forward(out);
-        let res = match &self.residual_conv {
+        let out = self.blocks[1].forward_with(&convs.blocks[1], out);
+        let res = match &convs.residual {
             Some(r) => r.forward(x),
             None => x,
         };

@@ -17,7 +17,10 @@ use burn::store::{ModuleSnapshot, PyTorchToBurnAdapter, SafetensorsStore};
 use burn::tensor::activation::mish;
 use burn::tensor::{Device, Tensor};
 
-use super::blocks::{sinusoidal_embedding, ConditionalResidualBlock1d, Conv1dBlock};
+use super::blocks::{
+    sinusoidal_embedding, ConditionalResidualBlock1d, Conv1dBlock, ResidualBlockConvs,
+};
+use super::matmul_conv::MatmulConv1d;
 use crate::error::DiffusionError;
 
 /// Configuration of a [`ConditionalUnet1d`]; defaults follow the paper (DESIGN.md section 7).
@@ -171,8 +174,7 @@ impl ConditionalUnet1d {
         global_cond: Option<Tensor<2>>,
         device: &Device,
     ) -> crate::Result<Tensor<2>> {
-        let emb = sinusoidal_embedding(timesteps, self.step_embed_dim, device);
-        let step = self.step_linear2.forward(mish(self.step_linear1.forward(emb)));
+        let step = self.step_embedding(timesteps, device);
         match (global_cond, self.global_cond_dim) {
             (None, 0) => Ok(step),
             (Some(g), d) if g.dims() == [timesteps.len(), d] && d > 0 => {
@@ -189,46 +191,98 @@ impl ConditionalUnet1d {
         }
     }
 
+    /// Checks `sample: [B, T, input_dim]` against the network and `b` timesteps.
+    pub(crate) fn check_sample(&self, dims: [usize; 3], b: usize) -> crate::Result<()> {
+        let [n, t, d] = dims;
+        let factor = 1 << (self.down_modules.len() - 1);
+        if d != self.input_dim || b != n || !t.is_multiple_of(factor) {
+            return Err(DiffusionError::Shape {
+                what: "ConditionalUnet1d".into(),
+                reason: format!(
+                    "sample [{n}, {t}, {d}] with {b} timesteps: expected [B, T, {}], B timesteps, T divisible by {factor}",
+                    self.input_dim
+                ),
+            });
+        }
+        Ok(())
+    }
+
     /// `sample: [B, T, input_dim]`, one timestep per batch element, `global_cond: [B, G]` ->
-    /// the prediction `[B, T, input_dim]`. T must be divisible by 2^(levels - 1).
+    /// the prediction `[B, T, input_dim]`. T must be divisible by 2^(levels - 1). For many
+    /// denoising steps of one chunk, [`Self::prepare`] does the same work once.
     pub fn forward(
         &self,
         sample: Tensor<3>,
         timesteps: &[f32],
         global_cond: Option<Tensor<2>>,
     ) -> crate::Result<Tensor<3>> {
-        let [b, t, d] = sample.dims();
-        let factor = 1 << (self.down_modules.len() - 1);
-        if d != self.input_dim || timesteps.len() != b || !t.is_multiple_of(factor) {
-            return Err(DiffusionError::Shape {
-                what: "ConditionalUnet1d".into(),
-                reason: format!(
-                    "sample [{b}, {t}, {d}] with {} timesteps: expected [B, T, {}], B timesteps, T divisible by {factor}",
-                    timesteps.len(),
-                    self.input_dim
-                ),
-            });
-        }
+        self.check_sample(sample.dims(), timesteps.len())?;
         let cond = self.condition(timesteps, global_cond, &sample.device())?;
+        let films: Vec<Tensor<2>> = self.blocks().iter().map(|r| r.film(cond.clone())).collect();
+        Ok(self.forward_with(&UnetConvs::of(self)?, sample, &films))
+    }
+
+    /// Every residual block in forward order (down levels, mid, up levels).
+    pub fn blocks(&self) -> Vec<&ConditionalResidualBlock1d> {
+        let mut v = vec![];
+        for l in &self.down_modules {
+            v.extend([&l.res1, &l.res2]);
+        }
+        v.extend(&self.mid_modules);
+        for l in &self.up_modules {
+            v.extend([&l.res1, &l.res2]);
+        }
+        v
+    }
+
+    /// The global condition's size (0 for none).
+    pub fn global_cond_dim(&self) -> usize {
+        self.global_cond_dim
+    }
+
+    /// The step embedding's size.
+    pub fn step_embed_dim(&self) -> usize {
+        self.step_embed_dim
+    }
+
+    /// The step embedding MLP on sinusoidal features: `[n] -> [n, dsed]`.
+    pub fn step_embedding(&self, timesteps: &[f32], device: &Device) -> Tensor<2> {
+        let emb = sinusoidal_embedding(timesteps, self.step_embed_dim, device);
+        self.step_linear2.forward(mish(self.step_linear1.forward(emb)))
+    }
+
+    /// The network on `sample: [B, T, input_dim]` with its convolutions `convs` and one FiLM
+    /// value per residual block (in [`Self::blocks`] order, `[B or 1, C or 2C]`).
+    pub(crate) fn forward_with(
+        &self,
+        convs: &UnetConvs,
+        sample: Tensor<3>,
+        films: &[Tensor<2>],
+    ) -> Tensor<3> {
+        let mut film = films.iter().cloned();
+        let mut next = || film.next().expect("one FiLM value per residual block");
         let mut x = sample.swap_dims(1, 2);
         let mut skips = vec![];
-        for level in &self.down_modules {
-            x = level.res2.forward(level.res1.forward(x, cond.clone()), cond.clone());
+        for (level, (c1, c2, down)) in self.down_modules.iter().zip(&convs.down) {
+            x = level.res1.forward_with(c1, x, next());
+            x = level.res2.forward_with(c2, x, next());
             skips.push(x.clone());
-            if let Some(down) = &level.downsample {
+            if let Some(down) = down {
                 x = down.forward(x);
             }
         }
-        for m in &self.mid_modules {
-            x = m.forward(x, cond.clone());
+        for (m, c) in self.mid_modules.iter().zip(&convs.mid) {
+            x = m.forward_with(c, x, next());
         }
-        for level in &self.up_modules {
+        for (level, (c1, c2, up)) in self.up_modules.iter().zip(&convs.up) {
             let skip = skips.pop().expect("one skip per level");
             x = Tensor::cat(vec![x, skip], 1);
-            x = level.res2.forward(level.res1.forward(x, cond.clone()), cond.clone());
-            x = level.upsample.forward(x);
+            x = level.res1.forward_with(c1, x, next());
+            x = level.res2.forward_with(c2, x, next());
+            x = up.forward(x);
         }
-        Ok(self.final_conv.forward(self.final_block.forward(x)).swap_dims(1, 2))
+        let x = self.final_block.forward_with(&convs.final_block, x);
+        convs.final_conv.forward(x).swap_dims(1, 2)
     }
 
     /// Loads a Diffusion Policy `ConditionalUnet1D` state_dict saved as safetensors, with its
@@ -269,5 +323,50 @@ impl ConditionalUnet1d {
             return Err(fail(format!("unexpected keys: {}", result.unused.join(", "))));
         }
         Ok(self)
+    }
+}
+
+/// Every convolution of a [`ConditionalUnet1d`] as a matrix product, in forward order: the
+/// weights laid out once (per training step, or per sampled chunk).
+#[derive(Clone, Debug)]
+pub struct UnetConvs {
+    down: Vec<(ResidualBlockConvs, ResidualBlockConvs, Option<MatmulConv1d>)>,
+    mid: Vec<ResidualBlockConvs>,
+    up: Vec<(ResidualBlockConvs, ResidualBlockConvs, MatmulConv1d)>,
+    final_block: MatmulConv1d,
+    final_conv: MatmulConv1d,
+}
+
+impl UnetConvs {
+    /// `unet`'s current weights.
+    pub fn of(unet: &ConditionalUnet1d) -> crate::Result<Self> {
+        let res = ResidualBlockConvs::of;
+        Ok(Self {
+            down: unet
+                .down_modules
+                .iter()
+                .map(|l| {
+                    Ok((
+                        res(&l.res1)?,
+                        res(&l.res2)?,
+                        l.downsample.as_ref().map(MatmulConv1d::from_conv1d).transpose()?,
+                    ))
+                })
+                .collect::<crate::Result<_>>()?,
+            mid: unet.mid_modules.iter().map(res).collect::<crate::Result<_>>()?,
+            up: unet
+                .up_modules
+                .iter()
+                .map(|l| {
+                    Ok((
+                        res(&l.res1)?,
+                        res(&l.res2)?,
+                        MatmulConv1d::from_conv_transpose1d(&l.upsample)?,
+                    ))
+                })
+                .collect::<crate::Result<_>>()?,
+            final_block: MatmulConv1d::from_conv1d(&unet.final_block.conv)?,
+            final_conv: MatmulConv1d::from_conv1d(&unet.final_conv)?,
+        })
     }
 }

@@ -2,6 +2,14 @@
 
 mod blocks;
 mod conditional_unet1d;
+mod matmul_conv;
+mod prepared;
 
-pub use blocks::{sinusoidal_embedding, ConditionalResidualBlock1d, Conv1dBlock};
-pub use conditional_unet1d::{ConditionalUnet1d, ConditionalUnet1dConfig, DownLevel, UpLevel};
+pub use blocks::{
+    sinusoidal_embedding, ConditionalResidualBlock1d, Conv1dBlock, ResidualBlockConvs,
+};
+pub use conditional_unet1d::{
+    ConditionalUnet1d, ConditionalUnet1dConfig, DownLevel, UnetConvs, UpLevel,
+};
+pub use matmul_conv::MatmulConv1d;
+pub use prepared::PreparedUnet1d;

@@ -25,6 +25,8 @@ pub const EVAL_SEED_OFFSET: u64 = 1_000_000;
 pub struct Rollouts {
     /// Success per episode.
     pub successes: Vec<bool>,
+    /// Whether each episode grasped a cube at some step.
+    pub grasps: Vec<bool>,
     /// Steps per episode.
     pub lengths: Vec<usize>,
     /// Seconds of each batched policy call, with its batch size.
@@ -37,6 +39,11 @@ impl Rollouts {
     /// Successful episodes.
     pub fn success_count(&self) -> usize {
         self.successes.iter().filter(|&&s| s).count()
+    }
+
+    /// Episodes that grasped a cube at some step.
+    pub fn grasp_count(&self) -> usize {
+        self.grasps.iter().filter(|&&g| g).count()
     }
 
     /// Success rate in [0, 1].
@@ -156,6 +163,7 @@ pub fn evaluate(
         bar.set_message(format!("{done}/{episodes} succeeded"));
     }
     out.successes = envs.envs.iter().map(|e| e.success).collect();
+    out.grasps = envs.envs.iter().map(|e| e.grasped).collect();
     out.lengths = envs.envs.iter().map(|e| e.steps).collect();
     Ok(out)
 }

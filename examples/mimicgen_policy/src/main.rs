@@ -333,7 +333,7 @@ fn main_result(cli: Cli) -> Result<()> {
             let (lo, hi) =
                 mimicgen_policy::report::summary::wilson_95(r.success_count(), r.successes.len());
             println!(
-                "{} on {} ({}): success {}/{} ({:.1}%, 95% CI [{:.1}, {:.1}]), chunk latency {:.1} ms",
+                "{} on {} ({}): success {}/{} ({:.1}%, 95% CI [{:.1}, {:.1}]), grasped a cube {}/{}, chunk latency {:.1} ms",
                 config.method(),
                 config.task,
                 ckpt.display(),
@@ -342,6 +342,8 @@ fn main_result(cli: Cli) -> Result<()> {
                 100.0 * r.success_rate(),
                 100.0 * lo,
                 100.0 * hi,
+                r.grasp_count(),
+                r.successes.len(),
                 1000.0 * latency
             );
         }

@@ -202,7 +202,10 @@ pub fn run(
             return Ok(());
         }
         let r = evaluate(policy, config, episodes, false, &bar(progress, 0, "evaluate"), &device)?;
-        append_eval(dir, &EvalPoint { step, successes: r.success_count(), episodes })
+        append_eval(
+            dir,
+            &EvalPoint { step, successes: r.success_count(), grasped: r.grasp_count(), episodes },
+        )
     })?;
     let start = Instant::now();
     let (rollouts, offline) = if builtin {
@@ -211,7 +214,12 @@ pub fn run(
         b.finish();
         append_eval(
             dir,
-            &EvalPoint { step: config.steps, successes: r.success_count(), episodes },
+            &EvalPoint {
+                step: config.steps,
+                successes: r.success_count(),
+                grasped: r.grasp_count(),
+                episodes,
+            },
         )?;
         (r, None)
     } else {
@@ -266,6 +274,7 @@ fn summarise(
         success_rate: r.success_rate(),
         success_ci95: wilson_95(r.success_count(), r.successes.len()),
         successes: r.success_count(),
+        grasped: r.grasp_count(),
         episodes: r.successes.len(),
         mean_episode_length: r.lengths.iter().sum::<usize>() as f64 / r.lengths.len().max(1) as f64,
         mean_success_length: (!ok.is_empty())

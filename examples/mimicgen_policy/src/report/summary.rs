@@ -20,6 +20,9 @@ pub struct EvalPoint {
     pub step: usize,
     /// Successful episodes.
     pub successes: usize,
+    /// Episodes that grasped a cube at some step (0 in logs written before it was recorded).
+    #[serde(default)]
+    pub grasped: usize,
     /// Episodes.
     pub episodes: usize,
 }
@@ -41,6 +44,8 @@ pub struct Summary {
     pub success_ci95: (f64, f64),
     /// Successful / total episodes of the final evaluation.
     pub successes: usize,
+    /// Episodes of the final evaluation that grasped a cube at some step.
+    pub grasped: usize,
     /// Episodes of the final evaluation.
     pub episodes: usize,
     /// Mean episode length (steps), all episodes.
@@ -78,6 +83,7 @@ impl Summary {
         let mut s = format!(
             "# {} on {}\n\n| | |\n|---|---|\n\
              | success | **{}** ({}/{}), 95% CI [{}, {}] |\n\
+             | grasped a cube | {}/{} |\n\
              | episode length | {:.1} steps (successful: {}) |\n\
              | demos / seed | {} / {} |\n\
              | training | {} steps, final loss {:.4}, {:.1} s |\n\
@@ -94,6 +100,8 @@ impl Summary {
             self.episodes,
             pct(self.success_ci95.0),
             pct(self.success_ci95.1),
+            self.grasped,
+            self.episodes,
             self.mean_episode_length,
             self.mean_success_length.map_or("none".into(), |l| format!("{l:.1}")),
             self.demos,
@@ -109,9 +117,14 @@ impl Summary {
             self.parameters,
             self.wall_seconds,
         );
-        s.push_str("## Success over training\n\n| step | success |\n|---|---|\n");
+        s.push_str(
+            "## Success over training\n\n| step | success | grasped a cube |\n|---|---|---|\n",
+        );
         for e in &self.evaluations {
-            s.push_str(&format!("| {} | {}/{} |\n", e.step, e.successes, e.episodes));
+            s.push_str(&format!(
+                "| {} | {}/{} | {}/{} |\n",
+                e.step, e.successes, e.episodes, e.grasped, e.episodes
+            ));
         }
         if self.evaluations.is_empty() {
             s.push_str("\n![loss](loss.png)\n");

@@ -64,13 +64,22 @@ pub struct Env {
     pub steps: usize,
     /// Whether the task has succeeded (the episode then stops).
     pub success: bool,
+    /// Whether the gripper has held a cube at some step (the first subtask of every task).
+    pub grasped: bool,
     scratch: Vec<f64>,
 }
 
 impl Env {
     /// Episode `seed` of the configured task.
     pub fn new(config: EnvConfig, seed: u64) -> Self {
-        Self { world: config.task.spawn(seed), config, steps: 0, success: false, scratch: vec![] }
+        Self {
+            world: config.task.spawn(seed),
+            config,
+            steps: 0,
+            success: false,
+            grasped: false,
+            scratch: vec![],
+        }
     }
 
     /// Whether the episode is over (success or step limit).
@@ -107,6 +116,7 @@ impl Env {
         }
         self.world.step(target, grip);
         self.steps += 1;
+        self.grasped |= self.world.held().is_some();
         self.success = self.config.task.success(&self.world);
     }
 

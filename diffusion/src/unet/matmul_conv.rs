@@ -1,0 +1,202 @@
+//! A 1-D convolution as one matrix product, with its weight laid out once.
+//!
+//! `y[b, o, t] = bias[o] + sum_{j, i} W[o, i, j] x_pad[b, i, s t + j]` is
+//! `W' [C_out, k C_in] @ cols [B, k C_in, T_out]` with `W'[o, j C_in + i] = W[o, i, j]` and
+//! `cols[b, j C_in + i, t] = x_pad[b, i, s t + j]` (k shifted copies of the padded input).
+//! A transposed convolution is the same product on the input with `s - 1` zeros between samples,
+//! padded by `k - 1 - p`, with the kernel flipped and its in/out channels swapped.
+//!
+//! burn's own conv re-lays-out the weight on every call; at batch 1 a U-Net step is bound by
+//! reading weights, so sampling keeps `W'` and reuses it for every denoising step.
+
+use burn::nn::conv::{Conv1d, ConvTranspose1d};
+use burn::nn::PaddingConfig1d;
+use burn::tensor::Tensor;
+
+use crate::error::DiffusionError;
+
+/// A `Conv1d` or `ConvTranspose1d` (dilation 1, one group) as a matrix product.
+#[derive(Clone, Debug)]
+pub struct MatmulConv1d {
+    /// `[C_out, k C_in]`, kernel-position major.
+    weight: Tensor<2>,
+    bias: Option<Tensor<1>>,
+    kernel: usize,
+    stride: usize,
+    padding: (usize, usize),
+    /// Zeros inserted between input samples (stride - 1 of a transposed conv).
+    upsample: usize,
+}
+
+fn unsupported(what: &str, reason: String) -> DiffusionError {
+    DiffusionError::Config { what: format!("MatmulConv1d from {what}"), reason }
+}
+
+/// `[C_out, C_in, k] -> [C_out, k C_in]`.
+fn flatten(weight: Tensor<3>) -> Tensor<2> {
+    let [o, i, k] = weight.dims();
+    weight.swap_dims(1, 2).reshape([o, k * i])
+}
+
+impl MatmulConv1d {
+    /// The same map as `conv` (weights read now: rebuild after an optimizer step).
+    pub fn from_conv1d(conv: &Conv1d) -> crate::Result<Self> {
+        if conv.dilation != 1 || conv.groups != 1 {
+            return Err(unsupported(
+                "Conv1d",
+                format!("dilation {} and groups {} (needs 1 and 1)", conv.dilation, conv.groups),
+            ));
+        }
+        let padding = match &conv.padding {
+            PaddingConfig1d::Valid => (0, 0),
+            PaddingConfig1d::Explicit(l, r) => (*l, *r),
+            other => return Err(unsupported("Conv1d", format!("padding {other:?}"))),
+        };
+        Ok(Self {
+            weight: flatten(conv.weight.val()),
+            bias: conv.bias.as_ref().map(|b| b.val()),
+            kernel: conv.kernel_size,
+            stride: conv.stride,
+            padding,
+            upsample: 0,
+        })
+    }
+
+    /// The same map as the transposed convolution `conv`.
+    pub fn from_conv_transpose1d(conv: &ConvTranspose1d) -> crate::Result<Self> {
+        let k = conv.kernel_size;
+        if conv.dilation != 1 || conv.groups != 1 || conv.padding + 1 > k {
+            return Err(unsupported(
+                "ConvTranspose1d",
+                format!(
+                    "dilation {}, groups {}, padding {} with kernel {k} (needs 1, 1, padding < kernel)",
+                    conv.dilation, conv.groups, conv.padding
+                ),
+            ));
+        }
+        // [C_in, C_out, k] -> [C_out, C_in, k] flipped along k.
+        let w = conv.weight.val().swap_dims(0, 1).flip([2]);
+        let edge = k - 1 - conv.padding;
+        Ok(Self {
+            weight: flatten(w),
+            bias: conv.bias.as_ref().map(|b| b.val()),
+            kernel: k,
+            stride: 1,
+            padding: (edge, edge + conv.padding_out),
+            upsample: conv.stride - 1,
+        })
+    }
+
+    /// `[B, C_in, T] -> [B, C_out, T_out]`.
+    pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
+        let device = x.device();
+        let [b, c, t] = x.dims();
+        let (x, t) = match self.upsample {
+            0 => (x, t),
+            z => {
+                let parts = std::iter::once(x.clone().unsqueeze_dim::<4>(3))
+                    .chain((0..z).map(|_| Tensor::zeros([b, c, t, 1], &device)))
+                    .collect();
+                let spread = Tensor::cat(parts, 3).reshape([b, c, t * (z + 1)]);
+                let len = t * (z + 1) - z;
+                (spread.narrow(2, 0, len), len)
+            }
+        };
+        let (k, s) = (self.kernel, self.stride);
+        let (l, r) = self.padding;
+        let t_out = (t + l + r - k) / s + 1;
+        // Extra zeros on the right so every shifted copy spans t_out * s samples.
+        let right = r + (s - 1);
+        let mut parts = vec![];
+        if l > 0 {
+            parts.push(Tensor::zeros([b, c, l], &device));
+        }
+        parts.push(x);
+        if right > 0 {
+            parts.push(Tensor::zeros([b, c, right], &device));
+        }
+        let padded = if parts.len() == 1 { parts.remove(0) } else { Tensor::cat(parts, 2) };
+        let shifted: Vec<Tensor<3>> = (0..k)
+            .map(|j| {
+                let p = padded.clone().narrow(2, j, t_out * s);
+                if s == 1 {
+                    p
+                } else {
+                    p.reshape([b, c, t_out, s]).narrow(3, 0, 1).reshape([b, c, t_out])
+                }
+            })
+            .collect();
+        let cols = if k == 1 {
+            shifted.into_iter().next().expect("k = 1")
+        } else {
+            Tensor::cat(shifted, 1)
+        };
+        let y = self.weight.clone().unsqueeze::<3>().matmul(cols);
+        match &self.bias {
+            Some(bias) => y + bias.clone().reshape([1, bias.dims()[0], 1]),
+            None => y,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::nn::conv::{Conv1dConfig, ConvTranspose1dConfig};
+    use burn::tensor::{Device, Distribution};
+
+    fn max_diff(a: Tensor<3>, b: Tensor<3>) -> f32 {
+        assert_eq!(a.dims(), b.dims());
+        (a - b).abs().max().into_scalar::<f32>()
+    }
+
+    #[test]
+    fn equals_burn_conv1d_for_the_unet_shapes() {
+        let d = Device::flex();
+        for (cin, cout, k, stride, pad, t) in [
+            (6, 8, 5, 1, 2, 16),
+            (8, 8, 3, 2, 1, 16),
+            (8, 8, 3, 2, 1, 7),
+            (5, 3, 1, 1, 0, 4),
+            (4, 4, 4, 3, 0, 11),
+        ] {
+            let conv = Conv1dConfig::new(cin, cout, k)
+                .with_stride(stride)
+                .with_padding(PaddingConfig1d::Explicit(pad, pad))
+                .init(&d);
+            let x = Tensor::<3>::random([2, cin, t], Distribution::Normal(0.0, 1.0), &d);
+            let m = MatmulConv1d::from_conv1d(&conv).unwrap();
+            let e = max_diff(conv.forward(x.clone()), m.forward(x));
+            assert!(e < 1e-5, "conv {cin}->{cout} k{k} s{stride} p{pad} T{t}: {e}");
+        }
+    }
+
+    #[test]
+    fn equals_burn_conv_transpose1d() {
+        let d = Device::flex();
+        for (cin, cout, k, stride, pad, pad_out, t) in [
+            (8, 8, 4, 2, 1, 0, 8),
+            (3, 5, 4, 2, 1, 0, 5),
+            (4, 2, 3, 3, 0, 1, 6),
+            (4, 4, 3, 1, 1, 0, 6),
+        ] {
+            let conv = ConvTranspose1dConfig::new([cin, cout], k)
+                .with_stride(stride)
+                .with_padding(pad)
+                .with_padding_out(pad_out)
+                .init(&d);
+            let x = Tensor::<3>::random([2, cin, t], Distribution::Normal(0.0, 1.0), &d);
+            let m = MatmulConv1d::from_conv_transpose1d(&conv).unwrap();
+            let e = max_diff(conv.forward(x.clone()), m.forward(x));
+            assert!(e < 1e-5, "transposed {cin}->{cout} k{k} s{stride} p{pad} T{t}: {e}");
+        }
+    }
+
+    #[test]
+    fn grouped_and_dilated_convs_are_refused_by_name() {
+        let d = Device::flex();
+        let conv = Conv1dConfig::new(4, 4, 3).with_groups(2).init(&d);
+        let e = MatmulConv1d::from_conv1d(&conv).unwrap_err().to_string();
+        assert!(e.contains("Conv1d") && e.contains("groups 2"), "{e}");
+    }
+}

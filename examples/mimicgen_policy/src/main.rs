@@ -135,9 +135,13 @@ struct Options {
     /// Eye-in-hand field of view in degrees.
     #[arg(long)]
     fov_deg: Option<f64>,
-    /// Rendered image size (the crop follows: resolution - 4).
+    /// Rendered image size (the crop follows, 4 pixels smaller, unless --crop is given).
     #[arg(long)]
     resolution: Option<usize>,
+    /// Policy input size: a random crop in training, the centre crop in evaluation (equal to
+    /// the resolution: no crop).
+    #[arg(long)]
+    crop: Option<usize>,
     /// N of C_N (1, 2, 4, 8, 16).
     #[arg(long)]
     group_order: Option<usize>,
@@ -191,6 +195,7 @@ impl Options {
             actions,
             observation,
             proprio,
+            fov_deg,
             group_order,
             device,
             sampler,
@@ -204,6 +209,9 @@ impl Options {
         if let Some(r) = self.resolution {
             c.crop = r.saturating_sub(c.resolution - c.crop);
             c.resolution = r;
+        }
+        if let Some(s) = self.crop {
+            c.crop = s;
         }
         if self.pretrained.is_some() {
             c.pretrained = self.pretrained.clone();
@@ -390,5 +398,75 @@ fn main() -> ExitCode {
             eprintln!("error: {e}");
             ExitCode::FAILURE
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_option_reaches_the_config() {
+        let cli = Cli::parse_from([
+            "mimicgen_policy",
+            "train",
+            "--task",
+            "lift",
+            "--level",
+            "D0",
+            "--demos",
+            "7",
+            "--seed",
+            "3",
+            "--encoder",
+            "cnn",
+            "--actions",
+            "abs",
+            "--observation",
+            "in-hand+external",
+            "--proprio",
+            "world",
+            "--fov-deg",
+            "90",
+            "--resolution",
+            "48",
+            "--crop",
+            "48",
+            "--group-order",
+            "4",
+            "--device",
+            "ndarray",
+            "--sampler",
+            "ddpm",
+            "--ddim-steps",
+            "10",
+            "--steps",
+            "20",
+            "--batch-size",
+            "4",
+            "--eval-episodes",
+            "5",
+            "--eval-every",
+            "10",
+            "--down-dims",
+            "8,16",
+        ]);
+        let Some(Command::Train(a)) = cli.command else { panic!("train expected") };
+        let c = a.opts.config().unwrap();
+        assert_eq!(c.task.to_string(), "lift D0");
+        assert_eq!((c.demos, c.seed, c.group_order), (7, 3, 4));
+        assert_eq!((c.encoder, c.actions), (EncoderKind::Cnn, ActionKind::Abs));
+        assert_eq!(
+            (c.observation, c.proprio),
+            (ObservationKind::InHandExternal, ProprioKind::World)
+        );
+        assert_eq!((c.fov_deg, c.resolution, c.crop), (90.0, 48, 48));
+        assert_eq!(
+            (c.device, c.sampler, c.ddim_steps),
+            (DeviceKind::Ndarray, SamplerKind::Ddpm, 10)
+        );
+        assert_eq!((c.steps, c.batch_size, c.eval_episodes, c.eval_every), (20, 4, 5, 10));
+        assert_eq!(c.down_dims, vec![8, 16]);
+        assert_eq!(c.env().in_hand.fov_deg, 90.0);
     }
 }

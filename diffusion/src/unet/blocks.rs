@@ -41,9 +41,13 @@ impl Conv1dBlock {
         mish(self.norm.forward(self.conv.forward(x)))
     }
 
-    /// [`Self::forward`] with `conv` (this block's conv as a matrix product).
-    pub fn forward_with(&self, conv: &MatmulConv1d, x: Tensor<3>) -> Tensor<3> {
-        mish(self.norm.forward(conv.forward(x)))
+    /// [`Self::forward`], with `conv` (this block's conv as a matrix product) when given.
+    pub fn forward_with(&self, conv: Option<&MatmulConv1d>, x: Tensor<3>) -> Tensor<3> {
+        let y = match conv {
+            Some(c) => c.forward(x),
+            None => self.conv.forward(x),
+        };
+        mish(self.norm.forward(y))
     }
 }
 
@@ -105,8 +109,8 @@ impl ConditionalResidualBlock1d {
     }
 
     /// `x: [B, cin, T]`, `cond: [B, cond_dim]` -> `[B, cout, T]`.
-    pub fn forward(&self, x: Tensor<3>, cond: Tensor<2>) -> crate::Result<Tensor<3>> {
-        Ok(self.forward_with(&ResidualBlockConvs::of(self)?, x, self.film(cond)))
+    pub fn forward(&self, x: Tensor<3>, cond: Tensor<2>) -> Tensor<3> {
+        self.forward_with(None, x, self.film(cond))
     }
 
     /// The FiLM projection `Linear(Mish(cond))`: `[B, cond_dim] -> [B, cout]` (bias only) or
@@ -115,15 +119,16 @@ impl ConditionalResidualBlock1d {
         self.cond_encoder.forward(mish(cond))
     }
 
-    /// The block on `x: [B, cin, T]` with its convolutions `convs` and FiLM values `film`
-    /// (`[B or 1, cout or 2 cout]`, see [`Self::film`]).
+    /// The block on `x: [B, cin, T]` with FiLM values `embed` (`[B or 1, cout or 2 cout]`, see
+    /// [`Self::film`]), and its convolutions as matrix products `convs` when given (sampling;
+    /// burn's conv kernels otherwise, which train faster).
     pub fn forward_with(
         &self,
-        convs: &ResidualBlockConvs,
+        convs: Option<&ResidualBlockConvs>,
         x: Tensor<3>,
         embed: Tensor<2>,
     ) -> Tensor<3> {
-        let out = self.blocks[0].forward_with(&convs.blocks[0], x.clone());
+        let out = self.blocks[0].forward_with(convs.map(|c| &c.blocks[0]), x.clone());
         let b = embed.dims()[0];
         let c = self.out_channels;
         let out = if self.scale {
@@ -134,10 +139,11 @@ impl ConditionalResidualBlock1d {
         } else {
             out + embed.reshape([b, c, 1])
         };
-        let out = self.blocks[1].forward_with(&convs.blocks[1], out);
-        let res = match &convs.residual {
-            Some(r) => r.forward(x),
-            None => x,
+        let out = self.blocks[1].forward_with(convs.map(|c| &c.blocks[1]), out);
+        let res = match (convs.and_then(|c| c.residual.as_ref()), &self.residual_conv) {
+            (Some(m), _) => m.forward(x),
+            (None, Some(r)) => r.forward(x),
+            (None, None) => x,
         };
         out + res
     }

@@ -452,12 +452,12 @@ fn write_sweep_table(
     out: &Path,
 ) -> Result<()> {
     let mut md = format!(
-        "# Sweep: {} ({} demos, {} steps, {} episodes per evaluation)\n\n| method | seeds done | success (mean +- s.e.) | per seed |\n|---|---|---|---|\n",
+        "# Sweep: {} ({} demos, {} steps, {} episodes per evaluation)\n\n| method | seeds done | success (mean +- s.e.) | per seed | grasped a cube (mean) |\n|---|---|---|---|---|\n",
         base.task, base.demos, base.steps, base.eval_episodes
     );
     let mut bars = vec![];
     for c in configs {
-        let rates: Vec<f64> = (0..seeds)
+        let (rates, grasps): (Vec<f64>, Vec<f64>) = (0..seeds)
             .filter_map(|s| {
                 let p = out
                     .join(c.method())
@@ -465,9 +465,11 @@ fn write_sweep_table(
                     .join("summary.json");
                 let v: serde_json::Value =
                     serde_json::from_str(&std::fs::read_to_string(p).ok()?).ok()?;
-                v["success_rate"].as_f64().map(|r| 100.0 * r)
+                let episodes = v["episodes"].as_f64()?.max(1.0);
+                let grasped = v["grasped"].as_f64().unwrap_or(0.0);
+                v["success_rate"].as_f64().map(|r| (100.0 * r, 100.0 * grasped / episodes))
             })
-            .collect();
+            .unzip();
         let n = rates.len() as f64;
         let mean = rates.iter().sum::<f64>() / n.max(1.0);
         let se = if rates.len() > 1 {
@@ -478,8 +480,9 @@ fn write_sweep_table(
         let per: Vec<String> = rates.iter().map(|r| format!("{r:.0}")).collect();
         let cell =
             if rates.is_empty() { "not run yet".into() } else { format!("{mean:.1} +- {se:.1}") };
+        let grasp = grasps.iter().sum::<f64>() / grasps.len().max(1) as f64;
         md.push_str(&format!(
-            "| {} | {}/{seeds} | {cell} | {} |\n",
+            "| {} | {}/{seeds} | {cell} | {} | {grasp:.0}% |\n",
             c.method(),
             rates.len(),
             per.join(", ")

@@ -116,6 +116,27 @@ pub enum SamplerKind {
     Ddim,
 }
 
+/// What the denoiser predicts (diffusers' `prediction_type`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize, ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum PredictionKind {
+    /// The added noise (Diffusion Policy's choice).
+    #[default]
+    Epsilon,
+    /// The clean action sequence.
+    Sample,
+}
+
+impl PredictionKind {
+    /// The scheduler's prediction type.
+    pub fn prediction_type(self) -> diffusion::scheduler::PredictionType {
+        match self {
+            Self::Epsilon => diffusion::scheduler::PredictionType::Epsilon,
+            Self::Sample => diffusion::scheduler::PredictionType::Sample,
+        }
+    }
+}
+
 /// Hyper-parameter presets.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, ValueEnum)]
 #[serde(rename_all = "kebab-case")]
@@ -183,6 +204,9 @@ pub struct RunConfig {
     pub eval_every: usize,
     /// Evaluation episodes.
     pub eval_episodes: usize,
+    /// What the denoiser predicts.
+    #[serde(default)]
+    pub prediction: PredictionKind,
     /// Sampler at evaluation.
     pub sampler: SamplerKind,
     /// DDIM steps.
@@ -227,6 +251,7 @@ impl RunConfig {
                 warmup_steps: 100,
                 eval_every: 500,
                 eval_episodes: 50,
+                prediction: PredictionKind::Epsilon,
                 sampler: SamplerKind::Ddim,
                 ddim_steps: 16,
                 device: DeviceKind::Flex,

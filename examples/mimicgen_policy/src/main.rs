@@ -7,8 +7,8 @@ use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand};
 use mimicgen_policy::config::{
-    ActionKind, DeviceKind, EncoderKind, ObservationKind, Preset, ProprioKind, RunConfig,
-    SamplerKind,
+    ActionKind, DeviceKind, EncoderKind, ObservationKind, PredictionKind, Preset, ProprioKind,
+    RunConfig, SamplerKind,
 };
 use mimicgen_policy::dataset::generate::expert_success_rate;
 use mimicgen_policy::dataset::{hdf5, ActionFormat, ArrayData};
@@ -148,6 +148,9 @@ struct Options {
     /// Backend.
     #[arg(long, value_enum)]
     device: Option<DeviceKind>,
+    /// What the denoiser predicts.
+    #[arg(long, value_enum)]
+    prediction: Option<PredictionKind>,
     /// Sampler at evaluation.
     #[arg(long, value_enum)]
     sampler: Option<SamplerKind>,
@@ -198,6 +201,7 @@ impl Options {
             fov_deg,
             group_order,
             device,
+            prediction,
             sampler,
             ddim_steps,
             steps,
@@ -440,6 +444,8 @@ mod tests {
             "ddpm",
             "--ddim-steps",
             "10",
+            "--prediction",
+            "sample",
             "--steps",
             "20",
             "--batch-size",
@@ -467,6 +473,7 @@ mod tests {
         );
         assert_eq!((c.steps, c.batch_size, c.eval_episodes, c.eval_every), (20, 4, 5, 10));
         assert_eq!(c.down_dims, vec![8, 16]);
+        assert_eq!(c.prediction, PredictionKind::Sample);
         assert_eq!(c.env().in_hand.fov_deg, 90.0);
     }
 }

@@ -123,7 +123,9 @@ pub fn policy_config(config: &RunConfig) -> DiffusionPolicyConfig {
         ConditionalUnet1dConfig::new(10)
             .with_down_dims(config.down_dims.clone())
             .with_diffusion_step_embed_dim(config.step_embed_dim),
-        DdpmSchedulerConfig::new().with_num_train_timesteps(config.train_timesteps),
+        DdpmSchedulerConfig::new()
+            .with_num_train_timesteps(config.train_timesteps)
+            .with_prediction_type(config.prediction.prediction_type()),
     )
     .with_horizon(config.horizon)
     .with_n_obs_steps(config.n_obs_steps)

@@ -142,8 +142,8 @@ impl PredictionKind {
 #[serde(rename_all = "kebab-case")]
 pub enum Preset {
     /// Sized for a 2-core CPU (one observation step, 44 px renders cropped to 40, a C8
-    /// encoder of 2-2-4-8-16-32 regular fields, a [64, 128, 256] U-Net, 1000 steps of batch 32,
-    /// DDIM-16 at evaluation).
+    /// encoder of 2-2-4-8-16-32 regular fields, a [64, 128, 256] U-Net predicting the clean
+    /// actions, 1000 steps of batch 32, DDIM-16 at evaluation).
     Cpu,
     /// The paper's hyper-parameters (DESIGN.md section 7), for a GPU.
     Paper,
@@ -236,7 +236,7 @@ impl RunConfig {
                 proprio: ProprioKind::GripperRelative,
                 resolution: 44,
                 crop: 40,
-                fov_deg: 130.0,
+                fov_deg: 90.0,
                 horizon: 16,
                 n_obs_steps: 1,
                 n_action_steps: 8,
@@ -251,7 +251,7 @@ impl RunConfig {
                 warmup_steps: 100,
                 eval_every: 500,
                 eval_episodes: 50,
-                prediction: PredictionKind::Epsilon,
+                prediction: PredictionKind::Sample,
                 sampler: SamplerKind::Ddim,
                 ddim_steps: 16,
                 device: DeviceKind::Flex,
@@ -271,6 +271,7 @@ impl RunConfig {
                 lr: 1e-4,
                 warmup_steps: 500,
                 eval_every: 5_000,
+                prediction: PredictionKind::Epsilon,
                 sampler: SamplerKind::Ddpm,
                 device: DeviceKind::Wgpu,
                 ..Self::preset(Preset::Cpu)
@@ -403,6 +404,10 @@ mod tests {
         assert_eq!((p.resolution, p.crop, p.step_embed_dim, p.train_timesteps), (84, 76, 128, 100));
         assert_eq!(p.down_dims, [512, 1024, 2048]);
         assert_eq!((p.lr, p.warmup_steps, p.sampler), (1e-4, 500, SamplerKind::Ddpm));
+        assert_eq!(
+            (cpu.prediction, p.prediction),
+            (PredictionKind::Sample, PredictionKind::Epsilon)
+        );
         assert_eq!(p.equi_fields, [8, 8, 16, 32, 64, 128]);
     }
 

@@ -71,16 +71,17 @@ pub fn load_trajectories(
     Ok((train, valid, ds))
 }
 
-/// Offline metric for datasets without a matching environment: mean position error (m) of the
-/// first executed action over validation windows (actions decoded to absolute poses).
+/// Offline metric: the mean position error (m) of the first executed action over (at most 64)
+/// windows of `valid` (actions decoded to absolute poses), and the same error for staying put
+/// (the action equal to the current pose), which a policy that fits its data must beat.
 pub fn offline_action_error(
     policy: &Policy,
     config: &RunConfig,
     valid: &[Trajectory],
     device: &Device,
-) -> Result<f64> {
+) -> Result<(f64, f64)> {
     if valid.is_empty() {
-        return Ok(f64::NAN);
+        return Ok((f64::NAN, f64::NAN));
     }
     let spec = crate::train::window_spec(config);
     let b = WindowBatches::new(
@@ -93,17 +94,20 @@ pub fn offline_action_error(
         0,
     )?;
     let off = (config.resolution - config.crop) / 2;
-    let (mut err, mut count) = (0.0, 0);
+    let dist = |a: [f64; 3], b: [f64; 3]| (0..3).map(|j| (a[j] - b[j]).powi(2)).sum::<f64>().sqrt();
+    let (mut err, mut stay, mut count) = (0.0, 0.0, 0);
     for i in (0..b.len()).step_by((b.len() / 64).max(1)) {
         let (k, steps) = b.steps(i);
         let now = steps[config.n_obs_steps - 1];
         let (obs, _) = b.gather(&[i], &[(off, off)], device)?;
-        let pred = policy.predict_absolute(&obs, &[valid[k].poses[now]])?;
+        let current = valid[k].poses[now];
+        let pred = policy.predict_absolute(&obs, &[current])?;
         let p = valid[k].actions[now].0.position();
-        err += (0..3).map(|j| (pred[j] as f64 - p[j]).powi(2)).sum::<f64>().sqrt();
+        err += dist([pred[0] as f64, pred[1] as f64, pred[2] as f64], p);
+        stay += dist(current.position(), p);
         count += 1;
     }
-    Ok(err / count as f64)
+    Ok((err / count as f64, stay / count as f64))
 }
 
 /// Reads `metrics.jsonl`: `(step, loss)` per line.
@@ -190,9 +194,10 @@ pub fn run(
     let (train_set, valid_set, _) = load_trajectories(&data_path, config)?;
     let device = config.device.device();
     let builtin = dataset.is_none();
-    // Offline metrics use the validation demos, or the training demos in a file without them.
+    // Offline metrics use the validation demos of a file, or its training demos when it has
+    // none; with the built-in task (evaluated in closed loop) 16 training demos show the fit.
     let (offline_split, offline_set) = match (builtin, valid_set.is_empty()) {
-        (true, _) => ("valid", vec![]),
+        (true, _) => ("train", train_set.iter().take(16).cloned().collect()),
         (false, false) => ("valid", valid_set),
         (false, true) => ("train", train_set.clone()),
     };
@@ -208,7 +213,7 @@ pub fn run(
         )
     })?;
     let start = Instant::now();
-    let (rollouts, offline) = if builtin {
+    let rollouts = if builtin {
         let b = bar(progress, 0, "evaluate");
         let r = evaluate(&trained.policy, config, episodes, true, &b, &device)?;
         b.finish();
@@ -221,17 +226,13 @@ pub fn run(
                 episodes,
             },
         )?;
-        (r, None)
+        r
     } else {
-        (
-            Rollouts::default(),
-            Some((
-                offline_action_error(&trained.policy, config, &offline_set, &device)?,
-                offline_split,
-            )),
-        )
+        Rollouts::default()
     };
     let eval_seconds = start.elapsed().as_secs_f64();
+    let offline =
+        (offline_action_error(&trained.policy, config, &offline_set, &device)?, offline_split);
     let latency = chunk_latency(&trained.policy, config, 5, &device)?;
     let losses = read_losses(&dir.join("metrics.jsonl"))?;
     let summary = summarise(
@@ -301,23 +302,21 @@ pub fn write_report(
     s: &Summary,
     r: &Rollouts,
     config: &RunConfig,
-    offline: Option<(f64, &str)>,
+    offline: ((f64, f64), &str),
 ) -> Result<()> {
+    let ((e, stay), split) = offline;
     let mut json = serde_json::to_value(s).expect("serialisable");
-    if let Some((e, split)) = offline {
-        json["offline_position_error_m"] = serde_json::json!(e);
-        json["offline_split"] = serde_json::json!(split);
-    }
+    json["offline_position_error_m"] = serde_json::json!(e);
+    json["offline_stay_put_error_m"] = serde_json::json!(stay);
+    json["offline_split"] = serde_json::json!(split);
     write_atomic(
         &dir.join("summary.json"),
         serde_json::to_string_pretty(&json).expect("json").as_bytes(),
     )?;
     let mut md = s.markdown();
-    if let Some((e, split)) = offline {
-        md.push_str(&format!(
-            "\nOffline: mean position error of the first executed action on the {split} demos: {e:.4} m\n"
-        ));
-    }
+    md.push_str(&format!(
+        "\nOffline: mean position error of the first executed action on the {split} demos: {e:.4} m (staying put: {stay:.4} m)\n"
+    ));
     write_atomic(&dir.join("summary.md"), md.as_bytes())?;
     let window = 25.max(losses.len() / 100);
     let smooth: Vec<(f64, f64)> = losses

@@ -83,6 +83,11 @@ fn a_tiny_run_writes_every_report_file_and_its_checkpoint_evaluates_alone() {
     assert!((0.0..=1.0).contains(&rate) && lo <= rate && rate <= hi, "{summary}");
     assert!(summary["chunk_latency_seconds"].as_f64().unwrap() > 0.0);
     assert_eq!(summary["evaluations"].as_array().unwrap().len(), 2, "steps 2 and 4");
+    assert!(summary["grasped"].as_u64().unwrap() <= 2);
+    // The fit on training demos, next to the error of staying put (which expert demos exceed).
+    assert_eq!(summary["offline_split"], "train");
+    assert!(summary["offline_position_error_m"].as_f64().unwrap().is_finite());
+    assert!(summary["offline_stay_put_error_m"].as_f64().unwrap() > 0.0);
     let md = std::fs::read_to_string(dir.join("summary.md")).unwrap();
     assert!(md.contains("| success |") && md.contains("latency per action chunk"), "{md}");
     assert_eq!(png_size(&dir.join("loss.png")), (720, 420));

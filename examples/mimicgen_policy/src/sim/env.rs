@@ -20,12 +20,12 @@ pub struct EnvConfig {
 }
 
 impl EnvConfig {
-    /// The paper's large-FOV eye-in-hand camera (130 degrees) at `resolution`, plus an external
-    /// camera of the same resolution.
+    /// A wide eye-in-hand camera (90 degrees: from the start height it sees the whole
+    /// workspace) at `resolution`, plus an external camera of the same resolution.
     pub fn new(task: Task, resolution: usize) -> Self {
         Self {
             task,
-            in_hand: CameraConfig { resolution, fov_deg: 130.0 },
+            in_hand: CameraConfig { resolution, fov_deg: 90.0 },
             external: Some(CameraConfig { resolution, fov_deg: 60.0 }),
         }
     }

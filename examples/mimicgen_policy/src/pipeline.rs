@@ -479,9 +479,12 @@ fn write_sweep_table(
         let per: Vec<String> = rates.iter().map(|r| format!("{r:.0}")).collect();
         let cell =
             if rates.is_empty() { "not run yet".into() } else { format!("{mean:.1} +- {se:.1}") };
-        let grasp = grasps.iter().sum::<f64>() / grasps.len().max(1) as f64;
+        let grasp = match grasps.len() {
+            0 => String::new(),
+            n => format!("{:.0}%", grasps.iter().sum::<f64>() / n as f64),
+        };
         md.push_str(&format!(
-            "| {} | {}/{seeds} | {cell} | {} | {grasp:.0}% |\n",
+            "| {} | {}/{seeds} | {cell} | {} | {grasp} |\n",
             c.method(),
             rates.len(),
             per.join(", ")

@@ -336,18 +336,20 @@ pub fn write_report(
         &[Series { label: "denoising MSE".into(), points: smooth }],
         YAxis::Log,
     )?;
-    let pts: Vec<(f64, f64)> = s
-        .evaluations
-        .iter()
-        .map(|e| (e.step as f64, 100.0 * e.successes as f64 / e.episodes.max(1) as f64))
-        .collect();
-    if !pts.is_empty() {
+    let share = |count: fn(&EvalPoint) -> usize| -> Vec<(f64, f64)> {
+        let pct = |e: &EvalPoint| 100.0 * count(e) as f64 / e.episodes.max(1) as f64;
+        s.evaluations.iter().map(|e| (e.step as f64, pct(e))).collect()
+    };
+    if !s.evaluations.is_empty() {
         line_chart(
             &dir.join("success.png"),
             &format!("success over training, {} {}", s.method, s.task),
             "step",
-            "success (%)",
-            &[Series { label: format!("{} episodes", config.eval_episodes), points: pts }],
+            &format!("% of {} episodes", config.eval_episodes),
+            &[
+                Series { label: "success".into(), points: share(|e| e.successes) },
+                Series { label: "grasped a cube".into(), points: share(|e| e.grasped) },
+            ],
             YAxis::Fixed(0.0, 100.0),
         )?;
     }

@@ -4,8 +4,8 @@
 //! - `ConditionalResidualBlock1d`: two Conv1dBlocks with FiLM between them
 //!   (`Mish -> Linear(cond) -> scale * x + bias`, or `x + bias` without scale), plus a 1x1
 //!   residual conv when the widths differ;
-//! - `ResidualBlockConvs`: a block's convolutions as [`MatmulConv1d`]s, built once per forward
-//!   (training) or once per action chunk (sampling);
+//! - `ResidualBlockConvs`: a block's convolutions as [`MatmulConv1d`]s, built once per sampled
+//!   action chunk (training uses burn's conv kernels);
 //! - `sinusoidal_embedding`: `[sin(t w_i), cos(t w_i)]`, `w_i = exp(-i ln(10000) / (half - 1))`.
 
 use burn::module::Module;

@@ -339,7 +339,7 @@ impl ConditionalUnet1d {
 }
 
 /// Every convolution of a [`ConditionalUnet1d`] as a matrix product, in forward order: the
-/// weights laid out once (per training step, or per sampled chunk).
+/// weights laid out once per sampled chunk ([`ConditionalUnet1d::prepare`]).
 #[derive(Clone, Debug)]
 pub struct UnetConvs {
     down: Vec<(ResidualBlockConvs, ResidualBlockConvs, Option<MatmulConv1d>)>,

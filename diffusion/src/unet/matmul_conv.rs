@@ -131,7 +131,11 @@ impl MatmulConv1d {
         } else {
             Tensor::cat(shifted, 1)
         };
-        let y = self.weight.clone().unsqueeze::<3>().matmul(cols);
+        // One 2-D product over every batch element's columns, so `W'` is read once.
+        let kc = cols.dims()[1];
+        let cols = cols.swap_dims(0, 1).reshape([kc, b * t_out]);
+        let o = self.weight.dims()[0];
+        let y = self.weight.clone().matmul(cols).reshape([o, b, t_out]).swap_dims(0, 1);
         match &self.bias {
             Some(bias) => y + bias.clone().reshape([1, bias.dims()[0], 1]),
             None => y,

@@ -96,7 +96,8 @@ pub fn observation_batch(
 }
 
 /// Runs `episodes` episodes (seeds `EVAL_SEED_OFFSET + seed + i`) of the configured task with
-/// `policy`, recording episode 0's frames when `record`.
+/// `policy`, recording episode 0's frames when `record`. The sampler's noise is seeded too, so
+/// a checkpoint evaluates the same after training and alone.
 pub fn evaluate(
     policy: &Policy,
     config: &RunConfig,
@@ -111,6 +112,7 @@ pub fn evaluate(
             Some(crate::render::CameraConfig { resolution: config.resolution, fov_deg: 60.0 });
     }
     let base = EVAL_SEED_OFFSET + config.seed;
+    device.seed(base);
     let mut envs = VecEnv::new(env_config, base..base + episodes as u64);
     let mut histories: Vec<VecDeque<Observation>> = vec![VecDeque::new(); episodes];
     let mut chunks: Vec<Vec<(Pose, f64)>> = vec![vec![]; episodes];

@@ -2,6 +2,10 @@
 //! release) that move a target pose, the "carrot", at bounded speed; the carrot is the
 //! absolute action. Each demonstration draws its own speeds and offsets.
 //!
+//! The yaw is aligned close above the cube, where the eye-in-hand camera sees it large: from
+//! the start height a cube spans about 3 pixels of a 44-pixel image, too few to see its yaw, so
+//! a policy could not learn a turn made there.
+//!
 //! Every waypoint is computed in the frame of a cube or of the gripper, and the per-demo
 //! offsets are drawn in those frames, so the expert commutes with planar rigid transforms of the
 //! world. The grasp yaw is the cube face pair closest to the gripper's current yaw.
@@ -13,6 +17,9 @@ use rand::{Rng, SeedableRng};
 use crate::sim::world::{gripper_pose, rot2, wrap_angle, wrap_quarter, World};
 use crate::sim::{Task, TaskKind};
 use equi_core::se3::Pose;
+
+/// Height above the cube top at which the yaw alignment ends (m).
+const PREGRASP: f64 = 0.025;
 
 /// Per-demonstration randomisation.
 #[derive(Clone, Debug)]
@@ -32,6 +39,7 @@ struct Style {
 #[derive(Clone, Copy, Debug, PartialEq)]
 enum Stage {
     Approach(usize),
+    Align(usize),
     Descend(usize),
     Close,
     Lift,
@@ -77,12 +85,12 @@ impl Expert {
             release_steps: rng.random_range(2..=3),
         };
         use Stage::*;
-        let pick = |c| [Approach(c), Descend(c), Close, Lift];
+        let pick = |c| [Approach(c), Align(c), Descend(c), Close, Lift];
         let place = |b| [MoveOver(b), Lower(b), Release, Retreat];
         let mut plan: Vec<Stage> = match task.kind {
-            TaskKind::Lift => vec![Approach(0), Descend(0), Close, Raise],
-            TaskKind::Stack => [pick(0), place(1)].concat(),
-            TaskKind::StackThree => [pick(0), place(1), pick(2), place(0)].concat(),
+            TaskKind::Lift => vec![Approach(0), Align(0), Descend(0), Close, Raise],
+            TaskKind::Stack => [&pick(0)[..], &place(1)].concat(),
+            TaskKind::StackThree => [&pick(0)[..], &place(1), &pick(2), &place(0)].concat(),
         };
         plan.push(Done);
         Self {
@@ -112,7 +120,7 @@ impl Expert {
             }
             let (goal, goal_yaw) = self.waypoint.expect("set above");
             let speed = match stage {
-                Stage::Descend(_) | Stage::Lower(_) => self.style.slow,
+                Stage::Align(_) | Stage::Descend(_) | Stage::Lower(_) => self.style.slow,
                 _ => self.style.fast,
             };
             let reached = self.advance(goal, goal_yaw, speed);
@@ -173,9 +181,13 @@ impl Expert {
         match stage {
             Stage::Approach(c) => {
                 let cube = &world.cubes[c];
-                let yaw = wrap_angle(self.yaw + wrap_quarter(cube.yaw - self.yaw));
                 let xy = cube.pos.xy() + rot2(self.heading(cube.pos.xy()), s.grasp_offset);
-                (lifted(xy, cube.top() + s.hover), yaw)
+                (lifted(xy, cube.top() + s.hover), self.yaw)
+            }
+            Stage::Align(c) => {
+                let cube = &world.cubes[c];
+                let yaw = wrap_angle(self.yaw + wrap_quarter(cube.yaw - self.yaw));
+                (lifted(self.carrot.xy(), cube.top() + PREGRASP), yaw)
             }
             Stage::Descend(c) => {
                 let cube = &world.cubes[c];

@@ -12,6 +12,9 @@ use crate::sim::{Env, EnvConfig};
 /// Per observation key: shape of one step, and the bytes or floats of every step.
 type Rows<'a> = BTreeMap<&'a str, (Vec<usize>, Vec<u8>, Vec<f64>)>;
 
+/// Steps recorded past a success, at most.
+pub const TAIL_STEPS: usize = 12;
+
 /// One expert episode: the recorded demo (observations before each action) and its outcome.
 pub struct Episode {
     /// The demo, named `demo_<seed>` until renumbered.
@@ -22,13 +25,19 @@ pub struct Episode {
 
 /// Runs the expert on episode `seed`; records observations only when `record` (success rates
 /// are cheaper without rendering).
+///
+/// A successful demonstration goes on to the end of the expert's script (the rest of the
+/// release and the retreat), at most [`TAIL_STEPS`] steps past the success. Ending at the
+/// success step would leave one opening command per Stack demonstration, too rare for a policy
+/// to learn when to let go.
 pub fn expert_episode(config: EnvConfig, seed: u64, record: bool) -> Episode {
     let mut env = Env::new(config, seed);
     let mut expert = Expert::new(&config.task, &env.world, seed);
     let mut rows: Rows<'_> = BTreeMap::new();
     let mut actions = Vec::new();
     let mut states = Vec::new();
-    while !env.done() {
+    let mut tail = 0;
+    while !env.done() || (env.success && !expert.done() && tail < TAIL_STEPS) {
         if record {
             let o = env.observe();
             let n = config.in_hand.resolution;
@@ -44,9 +53,15 @@ pub fn expert_episode(config: EnvConfig, seed: u64, record: bool) -> Episode {
         }
         let (target, grip) = expert.act(&env.world);
         actions.extend(target.action7(grip));
-        env.step(&target, grip);
+        if env.done() {
+            // Past the success (an evaluation episode would have stopped): the world alone.
+            env.world.step(&target, grip);
+            tail += 1;
+        } else {
+            env.step(&target, grip);
+        }
     }
-    let n = env.steps;
+    let n = env.steps + tail;
     let obs = rows
         .into_iter()
         .map(|(k, (shape, bytes, floats))| {
@@ -121,4 +136,31 @@ pub fn generate(
         ("valid".to_string(), names[n - n_valid..].to_vec()),
     ]);
     Dataset { env_args: builtin_env_args(&config), demos, masks }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::{Level, Task, TaskKind};
+
+    #[test]
+    fn a_stack_demo_records_the_release_and_the_retreat() {
+        let task = Task { kind: TaskKind::Stack, level: Level::D1 };
+        let config = EnvConfig::new(task, 16);
+        for seed in 0..4 {
+            let e = expert_episode(config, seed, true);
+            assert!(e.success, "seed {seed}");
+            let actions = e.demo.actions.as_f64().unwrap();
+            let n = actions.len() / 7;
+            let states = e.demo.states.as_ref().unwrap().as_f64().unwrap();
+            assert_eq!(states.len() % n, 0);
+            let held = |t: usize| states[(t + 1) * (states.len() / n) - 1] >= 0.0;
+            // The last step that held a cube, then at least 3 recorded steps with the gripper
+            // open: the release and the retreat, not only the success step.
+            let last_held = (0..n).rev().find(|&t| held(t)).unwrap();
+            let open_after = (last_held..n).filter(|&t| actions[t * 7 + 6] < 0.0).count();
+            assert!(open_after >= 3, "seed {seed}: {open_after} opening steps after the grasp");
+            assert!(n - last_held <= TAIL_STEPS + 1, "seed {seed}");
+        }
+    }
 }

@@ -295,7 +295,8 @@ impl World {
     }
 
     /// The grasp of cube `i` if the closing fingers hold it: centre between the pads, a face
-    /// aligned with the pads, the TCP within the cube's height. The fingers centre and square
+    /// aligned with the pads, the TCP from the cube's bottom (fingertips on the table) up to
+    /// below its top. The fingers centre and square
     /// the cube (its offset along the finger axis and its misalignment become zero).
     fn grasp_of(&self, i: usize) -> Option<Grasp> {
         let (c, gr, d) = (&self.cubes[i], &self.gripper, &self.dynamics);
@@ -305,7 +306,8 @@ impl World {
         let ok = l.x.abs() <= d.grasp_center_tolerance
             && l.y.abs() <= d.grasp_center_tolerance
             && misalignment.abs() <= d.grasp_yaw_tolerance
-            && drop.abs() < c.size / 2.0;
+            && drop >= -c.size / 2.0 - 1e-9
+            && drop < c.size / 2.0;
         ok.then(|| Grasp {
             cube: i,
             offset: Vector2::new(0.0, l.y),
@@ -401,6 +403,29 @@ mod tests {
         w.step(&gripper_pose(Vector3::new(0.1, 0.0, 0.2), 0.3), -1.0);
         assert_eq!(w.held(), None);
         assert!((w.cubes[0].pos.z - 0.025).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_small_cube_is_grasped_with_the_fingertips_on_the_table() {
+        let mut w = world();
+        w.cubes[0].size = 0.04;
+        w.cubes[0].pos.z = 0.02;
+        for _ in 0..10 {
+            w.step(&gripper_pose(Vector3::new(0.0, 0.0, -0.5), 0.0), -1.0);
+        }
+        assert!(w.gripper.pos.z.abs() < 1e-12, "the palm clears a 4 cm cube");
+        for _ in 0..4 {
+            w.step(&gripper_pose(Vector3::new(0.0, 0.0, 0.0), 0.0), 1.0);
+        }
+        assert_eq!(w.held(), Some(0));
+        w.cubes[0].size = 0.05;
+        w.grasp = None;
+        w.gripper.width = MAX_WIDTH;
+        w.gripper.pos.z = 0.05;
+        for _ in 0..4 {
+            w.step(&gripper_pose(Vector3::new(0.0, 0.0, 0.05), 0.0), 1.0);
+        }
+        assert_eq!(w.held(), None, "a TCP level with the top holds nothing");
     }
 
     #[test]

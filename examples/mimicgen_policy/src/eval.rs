@@ -15,7 +15,7 @@ use crate::dataset::batches::crop_planes;
 use crate::dataset::sampler::push_chw;
 use crate::error::{Error, Result};
 use crate::policy::Policy;
-use crate::sim::{Observation, VecEnv};
+use crate::sim::{GraspMiss, Observation, VecEnv};
 
 /// Evaluation episodes use seeds from here on, apart from the demonstrations' seeds.
 pub const EVAL_SEED_OFFSET: u64 = 1_000_000;
@@ -27,6 +27,8 @@ pub struct Rollouts {
     pub successes: Vec<bool>,
     /// Whether each episode grasped a cube at some step.
     pub grasps: Vec<bool>,
+    /// Every episode's closings on a cube that held nothing.
+    pub grasp_misses: Vec<GraspMiss>,
     /// Steps per episode.
     pub lengths: Vec<usize>,
     /// Seconds of each batched policy call, with its batch size.
@@ -166,6 +168,7 @@ pub fn evaluate(
     }
     out.successes = envs.envs.iter().map(|e| e.success).collect();
     out.grasps = envs.envs.iter().map(|e| e.grasped).collect();
+    out.grasp_misses = envs.envs.iter().flat_map(|e| e.grasp_misses.iter().copied()).collect();
     out.lengths = envs.envs.iter().map(|e| e.steps).collect();
     Ok(out)
 }

@@ -345,7 +345,7 @@ fn main_result(cli: Cli) -> Result<()> {
             let (lo, hi) =
                 mimicgen_policy::report::summary::wilson_95(r.success_count(), r.successes.len());
             println!(
-                "{} on {} ({}): success {}/{} ({:.1}%, 95% CI [{:.1}, {:.1}]), grasped a cube {}/{}, chunk latency {:.1} ms",
+                "{} on {} ({}): success {}/{} ({:.1}%, 95% CI [{:.1}, {:.1}]), grasped a cube {}/{}, closings on a cube that held nothing {}, chunk latency {:.1} ms",
                 config.method(),
                 config.task,
                 ckpt.display(),
@@ -356,6 +356,7 @@ fn main_result(cli: Cli) -> Result<()> {
                 100.0 * hi,
                 r.grasp_count(),
                 r.successes.len(),
+                mimicgen_policy::report::summary::FailedGrasps::count(&r.grasp_misses),
                 1000.0 * latency
             );
         }

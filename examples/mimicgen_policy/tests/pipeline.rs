@@ -84,12 +84,18 @@ fn a_tiny_run_writes_every_report_file_and_its_checkpoint_evaluates_alone() {
     assert!(summary["chunk_latency_seconds"].as_f64().unwrap() > 0.0);
     assert_eq!(summary["evaluations"].as_array().unwrap().len(), 2, "steps 2 and 4");
     assert!(summary["grasped"].as_u64().unwrap() <= 2);
+    let failed = &summary["failed_grasps"];
+    let closings = failed["closings"].as_u64().unwrap();
+    for cause in ["off_centre", "misaligned", "wrong_height"] {
+        assert!(failed[cause].as_u64().unwrap() <= closings, "{summary}");
+    }
     // The fit on training demos, next to the error of staying put (which expert demos exceed).
     assert_eq!(summary["offline_split"], "train");
     assert!(summary["offline_position_error_m"].as_f64().unwrap().is_finite());
     assert!(summary["offline_stay_put_error_m"].as_f64().unwrap() > 0.0);
     let md = std::fs::read_to_string(dir.join("summary.md")).unwrap();
     assert!(md.contains("| success |") && md.contains("latency per action chunk"), "{md}");
+    assert!(md.contains("| closings on a cube that held nothing |"), "{md}");
     assert_eq!(png_size(&dir.join("loss.png")), (720, 420));
     assert_eq!(png_size(&dir.join("success.png")), (720, 420));
     let frames = gif_frames(&dir.join("rollout.gif"));

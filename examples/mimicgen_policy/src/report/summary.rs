@@ -2,6 +2,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::sim::GraspMiss;
+
 /// The 95% Wilson score interval of `k` successes in `n` trials, as fractions.
 pub fn wilson_95(k: usize, n: usize) -> (f64, f64) {
     if n == 0 {
@@ -11,6 +13,43 @@ pub fn wilson_95(k: usize, n: usize) -> (f64, f64) {
     let centre = (p + z * z / (2.0 * n)) / (1.0 + z * z / n);
     let half = z / (1.0 + z * z / n) * (p * (1.0 - p) / n + z * z / (4.0 * n * n)).sqrt();
     ((centre - half).max(0.0), (centre + half).min(1.0))
+}
+
+/// Closings of the gripper on a cube between its fingers that held nothing, with the grasp
+/// test each failed (one closing can fail several).
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct FailedGrasps {
+    /// Closings that held nothing.
+    pub closings: usize,
+    /// ... with the cube's centre off the pads' centre.
+    pub off_centre: usize,
+    /// ... with the finger axis off the cube's faces.
+    pub misaligned: usize,
+    /// ... with the TCP outside the cube's height.
+    pub wrong_height: usize,
+}
+
+impl FailedGrasps {
+    /// The counts of `misses`.
+    pub fn count<'a>(misses: impl IntoIterator<Item = &'a GraspMiss>) -> Self {
+        misses.into_iter().fold(Self::default(), |mut f, m| {
+            f.closings += 1;
+            f.off_centre += m.off_centre as usize;
+            f.misaligned += m.misaligned as usize;
+            f.wrong_height += m.wrong_height as usize;
+            f
+        })
+    }
+}
+
+impl std::fmt::Display for FailedGrasps {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} (off centre {}, misaligned {}, wrong height {})",
+            self.closings, self.off_centre, self.misaligned, self.wrong_height
+        )
+    }
 }
 
 /// One closed-loop evaluation during or after training.
@@ -46,6 +85,9 @@ pub struct Summary {
     pub successes: usize,
     /// Episodes of the final evaluation that grasped a cube at some step.
     pub grasped: usize,
+    /// Closings of the final evaluation that held nothing, by cause.
+    #[serde(default)]
+    pub failed_grasps: FailedGrasps,
     /// Episodes of the final evaluation.
     pub episodes: usize,
     /// Mean episode length (steps), all episodes.
@@ -84,6 +126,7 @@ impl Summary {
             "# {} on {}\n\n| | |\n|---|---|\n\
              | success | **{}** ({}/{}), 95% CI [{}, {}] |\n\
              | grasped a cube | {}/{} |\n\
+             | closings on a cube that held nothing | {} |\n\
              | episode length | {:.1} steps (successful: {}) |\n\
              | demos / seed | {} / {} |\n\
              | training | {} steps, final loss {:.4}, {:.1} s |\n\
@@ -102,6 +145,7 @@ impl Summary {
             pct(self.success_ci95.1),
             self.grasped,
             self.episodes,
+            self.failed_grasps,
             self.mean_episode_length,
             self.mean_success_length.map_or("none".into(), |l| format!("{l:.1}")),
             self.demos,
@@ -147,5 +191,21 @@ mod tests {
         let (lo, hi) = wilson_95(0, 50);
         assert!(lo == 0.0 && (hi - 0.0713).abs() < 1e-3, "{hi}");
         assert!((wilson_95(50, 50).1 - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn failed_grasps_count_each_failed_test() {
+        let m = |off_centre, misaligned, wrong_height| GraspMiss {
+            off_centre,
+            misaligned,
+            wrong_height,
+        };
+        let f = FailedGrasps::count(&[
+            m(true, false, false),
+            m(true, true, false),
+            m(false, false, true),
+        ]);
+        assert_eq!(f, FailedGrasps { closings: 3, off_centre: 2, misaligned: 1, wrong_height: 1 });
+        assert_eq!(f.to_string(), "3 (off centre 2, misaligned 1, wrong height 1)");
     }
 }

@@ -5,7 +5,7 @@ use equi_core::se3::Pose;
 use serde::{Deserialize, Serialize};
 
 use super::task::Task;
-use super::world::World;
+use super::world::{GraspMiss, World};
 use crate::render::{render_external, render_in_hand, CameraConfig};
 
 /// The task and the cameras of an environment.
@@ -66,6 +66,8 @@ pub struct Env {
     pub success: bool,
     /// Whether the gripper has held a cube at some step (the first subtask of every task).
     pub grasped: bool,
+    /// Every closing on a cube between the fingers that held nothing, and why.
+    pub grasp_misses: Vec<GraspMiss>,
     scratch: Vec<f64>,
 }
 
@@ -78,6 +80,7 @@ impl Env {
             steps: 0,
             success: false,
             grasped: false,
+            grasp_misses: vec![],
             scratch: vec![],
         }
     }
@@ -114,7 +117,7 @@ impl Env {
         if self.done() {
             return;
         }
-        self.world.step(target, grip);
+        self.grasp_misses.extend(self.world.step(target, grip));
         self.steps += 1;
         self.grasped |= self.world.held().is_some();
         self.success = self.config.task.success(&self.world);

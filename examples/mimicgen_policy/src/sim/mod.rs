@@ -10,4 +10,4 @@ pub mod world;
 pub use env::{Env, EnvConfig, Observation};
 pub use task::{Level, Task, TaskKind};
 pub use vec_env::VecEnv;
-pub use world::World;
+pub use world::{GraspMiss, World};

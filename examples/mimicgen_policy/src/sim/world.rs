@@ -14,6 +14,7 @@ use std::f64::consts::{FRAC_PI_2, PI};
 
 use equi_core::se3::Pose;
 use nalgebra::{UnitQuaternion, Vector2, Vector3};
+use serde::{Deserialize, Serialize};
 
 /// Maximum opening of the fingers (m).
 pub const MAX_WIDTH: f64 = 0.08;
@@ -132,6 +133,18 @@ pub struct Grasp {
     pub yaw: f64,
 }
 
+/// A closing of the fingers past a cube between them that did not hold it: which of the grasp
+/// tests failed (one or more).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct GraspMiss {
+    /// The cube's centre was more than the tolerance from the pads' centre.
+    pub off_centre: bool,
+    /// The finger axis was more than the tolerance from the cube's faces.
+    pub misaligned: bool,
+    /// The TCP was below the cube's bottom or at or above its top.
+    pub wrong_height: bool,
+}
+
 /// Speed limits and tolerances of the controller and the grasp test.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Dynamics {
@@ -207,8 +220,9 @@ impl World {
     }
 
     /// One control step towards the absolute `target` pose with gripper command `grip`
-    /// (> 0 closes, <= 0 opens, as robosuite's -1/1).
-    pub fn step(&mut self, target: &Pose, grip: f64) {
+    /// (> 0 closes, <= 0 opens, as robosuite's -1/1); returns why a closing failed to hold a
+    /// cube between the fingers, if one did.
+    pub fn step(&mut self, target: &Pose, grip: f64) -> Option<GraspMiss> {
         let d = self.dynamics.clone();
         let goal = target.iso.translation.vector;
         let mut delta = goal - self.gripper.pos;
@@ -223,10 +237,11 @@ impl World {
         pos.z = pos.z.max(self.floor(pos, yaw));
         self.gripper.pos = pos;
         self.gripper.yaw = yaw;
-        self.actuate_fingers(grip);
+        let miss = self.actuate_fingers(grip);
         if let Some(g) = self.grasp {
             self.carry(g);
         }
+        miss
     }
 
     /// The lowest TCP height allowed at planar position `pos` and `yaw`: fingers stop on the
@@ -266,49 +281,67 @@ impl World {
         floor
     }
 
-    fn actuate_fingers(&mut self, grip: f64) {
+    fn actuate_fingers(&mut self, grip: f64) -> Option<GraspMiss> {
         let speed = self.dynamics.finger_speed;
         if grip <= 0.0 {
             if let Some(g) = self.grasp.take() {
                 self.release(g.cube);
             }
             self.gripper.width = (self.gripper.width + speed).min(MAX_WIDTH);
-            return;
+            return None;
         }
         if self.grasp.is_some() {
-            return;
+            return None;
         }
         let old = self.gripper.width;
         let new = (old - speed).max(0.0);
+        let mut miss = None;
         for i in 0..self.cubes.len() {
             let s = self.cubes[i].size;
             if old >= s && new <= s {
-                if let Some(g) = self.grasp_of(i) {
-                    self.gripper.width = s;
-                    self.grasp = Some(g);
-                    self.carry(g);
-                    return;
+                match self.grasp_of(i) {
+                    Ok(g) => {
+                        self.gripper.width = s;
+                        self.grasp = Some(g);
+                        self.carry(g);
+                        return None;
+                    }
+                    Err(m) if self.between_fingers(i) => miss = Some(m),
+                    Err(_) => {}
                 }
             }
         }
         self.gripper.width = new;
+        miss
+    }
+
+    /// Whether cube `i`'s centre lies between the open fingers' pads (a closing there is a
+    /// grasp attempt on it).
+    fn between_fingers(&self, i: usize) -> bool {
+        let c = &self.cubes[i];
+        let l = self.gripper.local_xy(c.pos.xy());
+        l.x.abs() < MAX_WIDTH / 2.0 && l.y.abs() < c.size / 2.0 + FINGER_DEPTH / 2.0
     }
 
     /// The grasp of cube `i` if the closing fingers hold it: centre between the pads, a face
     /// aligned with the pads, the TCP from the cube's bottom (fingertips on the table) up to
-    /// below its top. The fingers centre and square
-    /// the cube (its offset along the finger axis and its misalignment become zero).
-    fn grasp_of(&self, i: usize) -> Option<Grasp> {
+    /// below its top. The fingers centre and square the cube (its offset along the finger axis
+    /// and its misalignment become zero). Otherwise, which of these tests failed.
+    fn grasp_of(&self, i: usize) -> Result<Grasp, GraspMiss> {
         let (c, gr, d) = (&self.cubes[i], &self.gripper, &self.dynamics);
         let l = gr.local_xy(c.pos.xy());
         let drop = gr.pos.z - c.pos.z;
         let misalignment = wrap_quarter(c.yaw - gr.yaw);
-        let ok = l.x.abs() <= d.grasp_center_tolerance
-            && l.y.abs() <= d.grasp_center_tolerance
-            && misalignment.abs() <= d.grasp_yaw_tolerance
-            && drop >= -c.size / 2.0 - 1e-9
-            && drop < c.size / 2.0;
-        ok.then(|| Grasp {
+        let miss = GraspMiss {
+            off_centre: l.x.abs() > d.grasp_center_tolerance
+                || l.y.abs() > d.grasp_center_tolerance,
+            misaligned: misalignment.abs() > d.grasp_yaw_tolerance,
+            wrong_height: drop < -c.size / 2.0 - 1e-9 || drop >= c.size / 2.0,
+        };
+        if miss != GraspMiss::default() {
+            return Err(miss);
+        }
+        Ok(Grasp {
             cube: i,
             offset: Vector2::new(0.0, l.y),
             drop,
@@ -429,18 +462,34 @@ mod tests {
     }
 
     #[test]
-    fn misaligned_or_off_centre_cubes_are_not_grasped() {
-        for (yaw, x) in [(0.6, 0.0), (0.0, 0.02)] {
+    fn misaligned_or_off_centre_cubes_are_not_grasped_and_say_why() {
+        let miss = |off_centre, misaligned, wrong_height| GraspMiss {
+            off_centre,
+            misaligned,
+            wrong_height,
+        };
+        for (yaw, x, z, why) in [
+            (0.6, 0.0, 0.025, miss(false, true, false)),
+            (0.0, 0.02, 0.025, miss(true, false, false)),
+            (0.6, 0.02, 0.06, miss(true, true, true)),
+        ] {
             let mut w = world();
             w.cubes[0].yaw = yaw;
             w.cubes[0].pos.x = x;
-            w.gripper.pos.z = 0.025;
-            for _ in 0..5 {
-                w.step(&gripper_pose(Vector3::new(0.0, 0.0, 0.025), 0.0), 1.0);
-            }
+            w.gripper.pos.z = z;
+            let misses: Vec<GraspMiss> = (0..5)
+                .filter_map(|_| w.step(&gripper_pose(Vector3::new(0.0, 0.0, z), 0.0), 1.0))
+                .collect();
             assert_eq!(w.held(), None, "yaw {yaw}, x {x}");
             assert_eq!(w.gripper.width, 0.0);
+            assert_eq!(misses, [why], "yaw {yaw}, x {x}, z {z}");
         }
+        // A closing with no cube between the fingers is no attempt.
+        let mut w = world();
+        w.cubes[0].pos.x = 0.1;
+        w.gripper.pos.z = 0.025;
+        assert!((0..5)
+            .all(|_| w.step(&gripper_pose(Vector3::new(0.0, 0.0, 0.025), 0.0), 1.0).is_none()));
     }
 
     #[test]

@@ -15,6 +15,7 @@ use crate::dataset::batches::crop_planes;
 use crate::dataset::sampler::push_chw;
 use crate::error::{Error, Result};
 use crate::policy::Policy;
+use crate::report::summary::FailedGrasps;
 use crate::sim::{GraspMiss, Observation, VecEnv};
 
 /// Evaluation episodes use seeds from here on, apart from the demonstrations' seeds.
@@ -46,6 +47,11 @@ impl Rollouts {
     /// Episodes that grasped a cube at some step.
     pub fn grasp_count(&self) -> usize {
         self.grasps.iter().filter(|&&g| g).count()
+    }
+
+    /// The closings on a cube that held nothing, counted by failed test.
+    pub fn failed_grasps(&self) -> FailedGrasps {
+        FailedGrasps::count(&self.grasp_misses)
     }
 
     /// Success rate in [0, 1].

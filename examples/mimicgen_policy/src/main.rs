@@ -356,7 +356,7 @@ fn main_result(cli: Cli) -> Result<()> {
                 100.0 * hi,
                 r.grasp_count(),
                 r.successes.len(),
-                mimicgen_policy::report::summary::FailedGrasps::count(&r.grasp_misses),
+                r.failed_grasps(),
                 1000.0 * latency
             );
         }

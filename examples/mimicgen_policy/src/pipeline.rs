@@ -20,7 +20,7 @@ use crate::error::{Error, Result};
 use crate::eval::{chunk_latency, evaluate, Rollouts};
 use crate::policy::Policy;
 use crate::report::plot::{line_chart, Series, YAxis};
-use crate::report::summary::{wilson_95, EvalPoint, FailedGrasps, Summary};
+use crate::report::summary::{wilson_95, EvalPoint, Summary};
 use crate::report::write_atomic;
 use crate::train::{train, Trained};
 
@@ -276,7 +276,7 @@ fn summarise(
         success_ci95: wilson_95(r.success_count(), r.successes.len()),
         successes: r.success_count(),
         grasped: r.grasp_count(),
-        failed_grasps: FailedGrasps::count(&r.grasp_misses),
+        failed_grasps: r.failed_grasps(),
         episodes: r.successes.len(),
         mean_episode_length: r.lengths.iter().sum::<usize>() as f64 / r.lengths.len().max(1) as f64,
         mean_success_length: (!ok.is_empty())

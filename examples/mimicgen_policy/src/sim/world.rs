@@ -95,6 +95,13 @@ impl Gripper {
     fn local_xy(&self, p: Vector2<f64>) -> Vector2<f64> {
         rot2(-self.yaw, p - self.pos.xy())
     }
+
+    /// Whether `cube`'s centre lies between the fingers at their current opening (within the
+    /// pads' depth): the palm stops on such a cube, and a closing on it is a grasp attempt.
+    fn between_fingers(&self, cube: &Cube) -> bool {
+        let l = self.local_xy(cube.pos.xy());
+        l.x.abs() < self.width / 2.0 && l.y.abs() < cube.size / 2.0 + FINGER_DEPTH / 2.0
+    }
 }
 
 /// The gripper pose for a TCP position and yaw: approach axis straight down.
@@ -263,8 +270,7 @@ impl World {
             if above && fingers.iter().any(|f| c.covers(*f, margin)) {
                 floor = floor.max(c.top());
             }
-            let l = probe.local_xy(c.pos.xy());
-            if l.x.abs() < probe.width / 2.0 && l.y.abs() < c.size / 2.0 + margin {
+            if probe.between_fingers(c) {
                 floor = floor.max(c.top() - FINGER_LENGTH);
             }
             if let Some(g) = self.grasp {
@@ -306,21 +312,13 @@ impl World {
                         self.carry(g);
                         return None;
                     }
-                    Err(m) if self.between_fingers(i) => miss = Some(m),
+                    Err(m) if self.gripper.between_fingers(&self.cubes[i]) => miss = Some(m),
                     Err(_) => {}
                 }
             }
         }
         self.gripper.width = new;
         miss
-    }
-
-    /// Whether cube `i`'s centre lies between the open fingers' pads (a closing there is a
-    /// grasp attempt on it).
-    fn between_fingers(&self, i: usize) -> bool {
-        let c = &self.cubes[i];
-        let l = self.gripper.local_xy(c.pos.xy());
-        l.x.abs() < MAX_WIDTH / 2.0 && l.y.abs() < c.size / 2.0 + FINGER_DEPTH / 2.0
     }
 
     /// The grasp of cube `i` if the closing fingers hold it: centre between the pads, a face

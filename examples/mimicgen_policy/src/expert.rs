@@ -9,6 +9,16 @@
 //! Every waypoint is computed in the frame of a cube or of the gripper, and the per-demo
 //! offsets are drawn in those frames, so the expert commutes with planar rigid transforms of the
 //! world. The grasp yaw is the cube face pair closest to the gripper's current yaw.
+//!
+//! A [`perturbed`](Expert::perturbed) expert executes its action plus a small random planar
+//! offset, while the clean action is what a demonstration records (DART, Laskey et al. 2017):
+//! the demonstrations then show the gripper slightly off the expert's path and the action that
+//! brings it back, the states a learned policy drifts into. In some episodes it also fumbles
+//! its first grasp (the executed descent is off centre or misaligned, so the closing holds
+//! nothing); every expert retries a closing that held nothing (open, rise, align, descend,
+//! close), so those demonstrations show the recovery.
+
+use std::f64::consts::PI;
 
 use nalgebra::{Vector2, Vector3};
 use rand::rngs::StdRng;
@@ -20,6 +30,23 @@ use equi_core::se3::Pose;
 
 /// Height above the cube top at which the yaw alignment ends (m).
 const PREGRASP: f64 = 0.025;
+
+/// Radius of the disc a perturbed expert draws each executed position's planar offset from,
+/// uniformly (m; standard deviation 5 mm along any axis).
+pub const PERTURB_XY: f64 = 0.01;
+/// Half-width of the uniform yaw offset a perturbed expert adds to each executed yaw (rad;
+/// 5 degrees, standard deviation 2.9).
+pub const PERTURB_YAW: f64 = 5.0 * PI / 180.0;
+/// Probability that a perturbed expert fumbles its first grasp.
+pub const FUMBLE_PROBABILITY: f64 = 0.3;
+
+/// How a fumbled grasp's descent and closing are executed: off by `offset` (in cube 0's frame)
+/// and `yaw`.
+#[derive(Clone, Copy, Debug)]
+struct Fumble {
+    offset: Vector2<f64>,
+    yaw: f64,
+}
 
 /// Per-demonstration randomisation.
 #[derive(Clone, Debug)]
@@ -62,6 +89,10 @@ pub struct Expert {
     grip: f64,
     waypoint: Option<(Vector3<f64>, f64)>,
     waited: usize,
+    noise: Option<StdRng>,
+    fumble: Option<Fumble>,
+    offset: Vector3<f64>,
+    yaw_offset: f64,
 }
 
 impl Expert {
@@ -102,7 +133,38 @@ impl Expert {
             grip: -1.0,
             waypoint: None,
             waited: 0,
+            noise: None,
+            fumble: None,
+            offset: Vector3::zeros(),
+            yaw_offset: 0.0,
         }
+    }
+
+    /// This expert with its executed poses perturbed by up to [`PERTURB_XY`] and
+    /// [`PERTURB_YAW`] (uniform, drawn from `seed`), and with probability
+    /// [`FUMBLE_PROBABILITY`] its first grasp fumbled: the descent and the closing executed
+    /// 2-3 cm off centre or 25-35 degrees off the cube's faces.
+    pub fn perturbed(mut self, seed: u64) -> Self {
+        let mut rng = StdRng::seed_from_u64(seed ^ 0xda27);
+        if rng.random_bool(FUMBLE_PROBABILITY) {
+            let sign = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
+            let angle = rng.random_range(-PI..PI);
+            let size = rng.random_range(0.0..1.0);
+            self.fumble = Some(if rng.random_bool(0.5) {
+                let r = 0.02 + 0.01 * size;
+                Fumble { offset: rot2(angle, Vector2::new(r, 0.0)), yaw: 0.0 }
+            } else {
+                Fumble { offset: Vector2::zeros(), yaw: sign * (25.0 + 10.0 * size).to_radians() }
+            });
+        }
+        self.noise = Some(rng);
+        self
+    }
+
+    /// The pose to execute for the last [`act`](Self::act): its target plus the perturbation
+    /// (the target itself for an unperturbed expert).
+    pub fn executed(&self) -> Pose {
+        gripper_pose(self.carrot + self.offset, wrap_angle(self.yaw + self.yaw_offset))
     }
 
     /// Whether the script has finished.
@@ -134,19 +196,48 @@ impl Expert {
                 Stage::Release => self.waited >= self.style.release_steps,
                 Stage::Done => false,
                 _ => {
+                    // The gripper has caught up with the last executed pose.
+                    let yaw = self.yaw + self.yaw_offset;
                     reached
-                        && ((world.gripper.pos - self.carrot).norm() < 0.002
-                            && wrap_angle(world.gripper.yaw - self.yaw).abs() < 0.01
+                        && ((world.gripper.pos - self.carrot - self.offset).norm() < 0.002
+                            && wrap_angle(world.gripper.yaw - yaw).abs() < 0.01
                             || self.waited >= 6)
                 }
             };
             if settled {
                 self.stage += 1;
+                if stage == Stage::Close {
+                    self.fumble = None;
+                }
+                if stage == Stage::Close && world.grasp.is_none() {
+                    // Held nothing: open and go back to the alignment above the cube.
+                    self.grip = -1.0;
+                    while !matches!(self.plan[self.stage], Stage::Align(_)) {
+                        self.stage -= 1;
+                    }
+                }
                 self.waypoint = None;
                 continue;
             }
             if reached {
                 self.waited += 1;
+            }
+            if let Some(rng) = &mut self.noise {
+                // Directions are drawn from cube 0's yaw, so that the perturbed expert
+                // commutes with turns of the scene about the world and about the gripper.
+                let frame = world.cubes[0].yaw;
+                let (xy, yaw) = match self.fumble {
+                    Some(f) if matches!(stage, Stage::Descend(_) | Stage::Close) => {
+                        (rot2(frame, f.offset), f.yaw)
+                    }
+                    _ => {
+                        let r = PERTURB_XY * rng.random::<f64>().sqrt();
+                        let xy = rot2(frame + rng.random_range(-PI..PI), Vector2::new(r, 0.0));
+                        (xy, rng.random_range(-PERTURB_YAW..=PERTURB_YAW))
+                    }
+                };
+                self.offset = Vector3::new(xy.x, xy.y, 0.0);
+                self.yaw_offset = yaw;
             }
             return (gripper_pose(self.carrot, self.yaw), self.grip);
         }
@@ -213,6 +304,68 @@ impl Expert {
             }
             Stage::Retreat => (self.carrot + Vector3::new(0.0, 0.0, 0.06), self.yaw),
             Stage::Close | Stage::Release | Stage::Done => here,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::world::yaw_of;
+    use crate::sim::{Env, EnvConfig, Level};
+
+    #[test]
+    fn a_perturbed_expert_executes_bounded_offsets_and_still_succeeds() {
+        let task = Task { kind: TaskKind::Stack, level: Level::D1 };
+        for seed in 0..12 {
+            let mut env = Env::new(EnvConfig::new(task, 16), seed);
+            let mut expert = Expert::new(&task, &env.world, seed).perturbed(seed);
+            if expert.fumble.is_some() {
+                continue; // larger offsets while it fumbles: the next test
+            }
+            let mut largest = 0.0f64;
+            while !env.done() {
+                let (target, grip) = expert.act(&env.world);
+                let executed = expert.executed();
+                let d = executed.iso.translation.vector - target.iso.translation.vector;
+                let dyaw = wrap_angle(yaw_of(&executed) - yaw_of(&target));
+                assert!(d.z.abs() < 1e-12, "seed {seed}: vertical offset {}", d.z);
+                assert!(d.xy().norm() <= PERTURB_XY + 1e-12);
+                assert!(dyaw.abs() <= PERTURB_YAW + 1e-9);
+                largest = largest.max(d.xy().norm());
+                env.step(&executed, grip);
+            }
+            assert!(env.success, "seed {seed}: the perturbed expert failed");
+            assert!(largest > PERTURB_XY / 2.0, "seed {seed}: offsets up to {largest} m only");
+        }
+    }
+
+    #[test]
+    fn a_fumbled_grasp_holds_nothing_and_the_retry_succeeds() {
+        for kind in [TaskKind::Lift, TaskKind::Stack] {
+            let task = Task { kind, level: Level::D1 };
+            let (mut fumbled, mut missed, n) = (0, 0, 60);
+            for seed in 0..n {
+                let mut env = Env::new(EnvConfig::new(task, 16), seed);
+                let mut expert = Expert::new(&task, &env.world, seed).perturbed(seed);
+                fumbled += usize::from(expert.fumble.is_some());
+                let mut closings = 0;
+                let mut was_closing = false;
+                while !env.done() {
+                    let (_, grip) = expert.act(&env.world);
+                    closings += usize::from(grip > 0.0 && !was_closing);
+                    was_closing = grip > 0.0;
+                    env.step(&expert.executed(), grip);
+                }
+                assert!(env.success, "{kind} seed {seed}: failed");
+                if !env.grasp_misses.is_empty() {
+                    missed += 1;
+                    // One closing that held nothing, then the retry's closing.
+                    assert_eq!(closings, 2, "{kind} seed {seed}: {:?}", env.grasp_misses);
+                }
+            }
+            assert!(missed > 0 && missed <= fumbled, "{kind}: {missed} missed, {fumbled} fumbled");
+            assert!(fumbled >= n as usize / 6 && fumbled <= n as usize / 2, "{kind}: {fumbled}");
         }
     }
 }

@@ -37,19 +37,28 @@ fn in_hand(env: &mut Env) -> Vec<u8> {
     env.observe().in_hand
 }
 
-/// Runs the expert in `a` and in `b` side by side, calling `check` with both envs and both
-/// actions before every step while it returns true; a full run must end the same way in both.
+/// Runs the expert (`perturbed` as in the demos, or not) in `a` and in `b` side by side, calling
+/// `check` with both envs and both recorded actions before every step while it returns true; a
+/// full run must end the same way in both.
 /// Returns the number of steps checked.
 fn run_pair(
     kind: TaskKind,
     seed: u64,
+    perturbed: bool,
     mut a: Env,
     mut b: Env,
     mut check: impl FnMut(usize, &mut Env, &mut Env, &Pose, &Pose) -> bool,
 ) -> usize {
     let task = Task { kind, level: Level::D1 };
-    let mut ea = Expert::new(&task, &a.world, seed);
-    let mut eb = Expert::new(&task, &b.world, seed);
+    let expert = |world| {
+        let e = Expert::new(&task, world, seed);
+        if perturbed {
+            e.perturbed(seed)
+        } else {
+            e
+        }
+    };
+    let (mut ea, mut eb) = (expert(&a.world), expert(&b.world));
     let mut t = 0;
     while !a.done() {
         assert!(!b.done(), "seed {seed}: the transformed episode ended first at step {t}");
@@ -59,8 +68,8 @@ fn run_pair(
         if !check(t, &mut a, &mut b, &ta, &tb) {
             return t;
         }
-        a.step(&ta, ga);
-        b.step(&tb, gb);
+        a.step(&ea.executed(), ga);
+        b.step(&eb.executed(), gb);
         t += 1;
     }
     assert!(b.done(), "seed {seed}: the original episode ended first at step {t}");
@@ -87,7 +96,7 @@ fn planar_transforms_leave_the_eye_in_hand_view_and_relative_actions_unchanged()
             let mut b = a.clone();
             b.world.transform_planar(theta, t);
             let mut worst = 0.0f64;
-            let steps = run_pair(kind, seed, a, b, |step, a, b, ta, tb| {
+            let steps = run_pair(kind, seed, true, a, b, |step, a, b, ta, tb| {
                 let (ia, ib) = (in_hand(a), in_hand(b));
                 let differ = ia.iter().zip(&ib).filter(|(x, y)| x != y).count();
                 assert_eq!(
@@ -218,7 +227,9 @@ fn turning_the_world_about_the_gripper_axis_rotates_the_relative_trajectory() {
             let a = Env::new(config(kind), seed);
             let mut b = a.clone();
             b.world = turn_about_gripper(&a.world);
-            let steps = run_pair(kind, seed, a, b, |step, a, b, ta, tb| {
+            // Unperturbed: the turn is no symmetry of the fingers, which a fumbled descent
+            // can land on the cube in one world and not in the other.
+            let steps = run_pair(kind, seed, false, a, b, |step, a, b, ta, tb| {
                 if a.world.grasp.is_some() || b.world.grasp.is_some() {
                     // Closing centres the cube along the finger axis, which the turn does not
                     // carry along: the comparison stops at the first grasp.

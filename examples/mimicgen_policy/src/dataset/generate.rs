@@ -23,8 +23,8 @@ pub struct Episode {
     pub success: bool,
 }
 
-/// Runs the expert on episode `seed`; records observations only when `record` (success rates
-/// are cheaper without rendering).
+/// Runs the [perturbed](Expert::perturbed) expert on episode `seed`; records its clean actions,
+/// and observations only when `record` (success rates are cheaper without rendering).
 ///
 /// A successful demonstration goes on to the end of the expert's script (the rest of the
 /// release and the retreat), at most [`TAIL_STEPS`] steps past the success. Ending at the
@@ -32,7 +32,7 @@ pub struct Episode {
 /// to learn when to let go.
 pub fn expert_episode(config: EnvConfig, seed: u64, record: bool) -> Episode {
     let mut env = Env::new(config, seed);
-    let mut expert = Expert::new(&config.task, &env.world, seed);
+    let mut expert = Expert::new(&config.task, &env.world, seed).perturbed(seed);
     let mut rows: Rows<'_> = BTreeMap::new();
     let mut actions = Vec::new();
     let mut states = Vec::new();
@@ -53,12 +53,13 @@ pub fn expert_episode(config: EnvConfig, seed: u64, record: bool) -> Episode {
         }
         let (target, grip) = expert.act(&env.world);
         actions.extend(target.action7(grip));
+        let executed = expert.executed();
         if env.done() {
             // Past the success (an evaluation episode would have stopped): the world alone.
-            env.world.step(&target, grip);
+            env.world.step(&executed, grip);
             tail += 1;
         } else {
-            env.step(&target, grip);
+            env.step(&executed, grip);
         }
     }
     let n = env.steps + tail;

@@ -1,25 +1,31 @@
 //! A 1-D convolution as one matrix product, with its weight laid out once.
 //!
 //! `y[b, o, t] = bias[o] + sum_{j, i} W[o, i, j] x_pad[b, i, s t + j]` is
-//! `W' [C_out, k C_in] @ cols [B, k C_in, T_out]` with `W'[o, j C_in + i] = W[o, i, j]` and
-//! `cols[b, j C_in + i, t] = x_pad[b, i, s t + j]` (k shifted copies of the padded input).
+//! `W' [C_out, C_in k] @ cols [B, C_in k, T_out]` with `W'[o, i k + j] = W[o, i, j]` (the
+//! weight itself, reshaped) and `cols[b, i k + j, t] = x_pad[b, i, s t + j]` (k shifted copies
+//! of the padded input).
 //! A transposed convolution is the same product on the input with `s - 1` zeros between samples,
 //! padded by `k - 1 - p`, with the kernel flipped and its in/out channels swapped.
 //!
 //! burn's own conv re-lays-out the weight on every call; at batch 1 a U-Net step is bound by
-//! reading weights, so sampling keeps `W'` and reuses it for every denoising step.
+//! reading weights, so sampling keeps `W'` and reuses it for every denoising step. On a CPU
+//! device (flex, ndarray) a product with at most [`MAX_SKINNY_N`] columns reads a host copy of
+//! `W'` once per call ([`skinny_matmul`]); wider products and other devices use burn's matmul.
+
+use std::sync::{Arc, OnceLock};
 
 use burn::nn::conv::{Conv1d, ConvTranspose1d};
 use burn::nn::PaddingConfig1d;
-use burn::tensor::Tensor;
+use burn::tensor::{Device, Tensor, TensorData};
 
+use super::skinny_matmul::{skinny_matmul, MAX_SKINNY_N};
 use crate::error::DiffusionError;
 
 /// A `Conv1d` or `ConvTranspose1d` (dilation 1, one group) as a matrix product.
 #[derive(Clone, Debug)]
 pub struct MatmulConv1d {
-    /// `[C_out, k C_in]`, kernel-position major.
-    weight: Tensor<2>,
+    /// `[C_out, C_in k]`, input-channel major.
+    weight: Weight,
     bias: Option<Tensor<1>>,
     kernel: usize,
     stride: usize,
@@ -32,10 +38,53 @@ fn unsupported(what: &str, reason: String) -> DiffusionError {
     DiffusionError::Config { what: format!("MatmulConv1d from {what}"), reason }
 }
 
-/// `[C_out, C_in, k] -> [C_out, k C_in]`.
+/// `[C_out, C_in, k] -> [C_out, C_in k]`.
 fn flatten(weight: Tensor<3>) -> Tensor<2> {
     let [o, i, k] = weight.dims();
-    weight.swap_dims(1, 2).reshape([o, k * i])
+    weight.reshape([o, i * k])
+}
+
+/// `W'` where its products read it.
+#[derive(Clone, Debug)]
+enum Weight {
+    /// An `f32` weight of a CPU device, row-major on the host; burn's tensor of it is built on
+    /// the first product too wide for [`skinny_matmul`].
+    Host { values: Arc<TensorData>, rows: usize, device: Device, tensor: OnceLock<Tensor<2>> },
+    /// Any other weight, on its device.
+    Device(Tensor<2>),
+}
+
+impl Weight {
+    fn new(weight: Tensor<2>) -> Self {
+        let device = weight.device();
+        #[allow(deprecated)] // ndarray is deprecated in favour of flex, and still a CPU device
+        let on_cpu = device == Device::flex() || device == Device::ndarray();
+        let rows = weight.dims()[0];
+        if on_cpu {
+            let values = weight.clone().into_data();
+            if values.as_slice::<f32>().is_ok() {
+                let values = Arc::new(values);
+                return Self::Host { values, rows, device, tensor: OnceLock::new() };
+            }
+        }
+        Self::Device(weight)
+    }
+
+    fn rows(&self) -> usize {
+        match self {
+            Self::Host { rows, .. } => *rows,
+            Self::Device(w) => w.dims()[0],
+        }
+    }
+
+    fn tensor(&self) -> Tensor<2> {
+        match self {
+            Self::Host { values, device, tensor, .. } => {
+                tensor.get_or_init(|| Tensor::from_data((**values).clone(), device)).clone()
+            }
+            Self::Device(w) => w.clone(),
+        }
+    }
 }
 
 impl MatmulConv1d {
@@ -53,7 +102,7 @@ impl MatmulConv1d {
             other => return Err(unsupported("Conv1d", format!("padding {other:?}"))),
         };
         Ok(Self {
-            weight: flatten(conv.weight.val()),
+            weight: Weight::new(flatten(conv.weight.val())),
             bias: conv.bias.as_ref().map(|b| b.val()),
             kernel: conv.kernel_size,
             stride: conv.stride,
@@ -78,7 +127,7 @@ impl MatmulConv1d {
         let w = conv.weight.val().swap_dims(0, 1).flip([2]);
         let edge = k - 1 - conv.padding;
         Ok(Self {
-            weight: flatten(w),
+            weight: Weight::new(flatten(w)),
             bias: conv.bias.as_ref().map(|b| b.val()),
             kernel: k,
             stride: 1,
@@ -129,16 +178,36 @@ impl MatmulConv1d {
         let cols = if k == 1 {
             shifted.into_iter().next().expect("k = 1")
         } else {
-            Tensor::cat(shifted, 1)
+            Tensor::stack::<4>(shifted, 2).reshape([b, c * k, t_out])
         };
         // One 2-D product over every batch element's columns, so `W'` is read once.
         let kc = cols.dims()[1];
         let cols = cols.swap_dims(0, 1).reshape([kc, b * t_out]);
-        let o = self.weight.dims()[0];
-        let y = self.weight.clone().matmul(cols).reshape([o, b, t_out]).swap_dims(0, 1);
+        let y = self.product(cols).reshape([self.weight.rows(), b, t_out]).swap_dims(0, 1);
         match &self.bias {
             Some(bias) => y + bias.clone().reshape([1, bias.dims()[0], 1]),
             None => y,
+        }
+    }
+
+    /// `W' @ cols`, `[C_out, C_in k] @ [C_in k, N] -> [C_out, N]`.
+    fn product(&self, cols: Tensor<2>) -> Tensor<2> {
+        let [kc, n] = cols.dims();
+        let w = match &self.weight {
+            Weight::Host { values, .. } if n <= MAX_SKINNY_N => {
+                values.as_slice::<f32>().expect("checked to be f32 when built")
+            }
+            _ => return self.weight.tensor().matmul(cols),
+        };
+        let device = cols.device();
+        let data = cols.into_data();
+        match data.as_slice::<f32>() {
+            Ok(x) => {
+                let o = w.len() / kc;
+                let y = skinny_matmul(w, x, o, kc, n);
+                Tensor::from_data(TensorData::new(y, [o, n]), &device)
+            }
+            Err(_) => self.weight.tensor().matmul(Tensor::from_data(data, &device)),
         }
     }
 }
@@ -168,10 +237,14 @@ mod tests {
                 .with_stride(stride)
                 .with_padding(PaddingConfig1d::Explicit(pad, pad))
                 .init(&d);
-            let x = Tensor::<3>::random([2, cin, t], Distribution::Normal(0.0, 1.0), &d);
             let m = MatmulConv1d::from_conv1d(&conv).unwrap();
-            let e = max_diff(conv.forward(x.clone()), m.forward(x));
-            assert!(e < 1e-5, "conv {cin}->{cout} k{k} s{stride} p{pad} T{t}: {e}");
+            assert!(matches!(m.weight, Weight::Host { .. }), "a flex weight is kept on the host");
+            // Batch 1 and 2 take the host product (at most 32 columns), batch 5 burn's matmul.
+            for batch in [1, 2, 5] {
+                let x = Tensor::<3>::random([batch, cin, t], Distribution::Normal(0.0, 1.0), &d);
+                let e = max_diff(conv.forward(x.clone()), m.forward(x));
+                assert!(e < 1e-5, "conv {cin}->{cout} k{k} s{stride} p{pad} T{t} B{batch}: {e}");
+            }
         }
     }
 

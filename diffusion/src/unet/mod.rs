@@ -4,6 +4,7 @@ mod blocks;
 mod conditional_unet1d;
 mod matmul_conv;
 mod prepared;
+mod skinny_matmul;
 
 pub use blocks::{
     sinusoidal_embedding, ConditionalResidualBlock1d, Conv1dBlock, ResidualBlockConvs,

@@ -143,7 +143,11 @@ impl PredictionKind {
 pub enum Preset {
     /// Sized for a 2-core CPU (one observation step, 40 px renders without random crop, a C8
     /// encoder of 2-2-4-8-16-32 regular fields, a [64, 128, 256] U-Net predicting the clean
-    /// actions, 1000 steps of batch 32, DDIM-16 at evaluation).
+    /// actions, 2000 steps of batch 16, DDIM-16 at evaluation).
+    ///
+    /// Batch 16 rather than 32 at the same number of samples: twice the optimizer steps for
+    /// about 1.2x the time (Stack D1, seed 0: 13/50 successes and 48/50 grasps, against 6/50
+    /// and 34/50 with 1000 steps of batch 32).
     Cpu,
     /// The paper's hyper-parameters (DESIGN.md section 7), for a GPU.
     Paper,
@@ -253,11 +257,11 @@ impl RunConfig {
                 equi_fields: vec![2, 2, 4, 8, 16, 32],
                 cnn_width: 16,
                 train_timesteps: 100,
-                batch_size: 32,
-                steps: 1000,
+                batch_size: 16,
+                steps: 2000,
                 lr: 1e-3,
                 warmup_steps: 100,
-                eval_every: 500,
+                eval_every: 1000,
                 eval_episodes: 50,
                 prediction: PredictionKind::Sample,
                 sampler: SamplerKind::Ddim,

@@ -16,7 +16,7 @@ pub const MAX_SKINNY_N: usize = 32;
 /// # Panics
 /// If a slice length disagrees with `m`, `k`, `n` or `n > MAX_SKINNY_N`.
 pub fn skinny_matmul(w: &[f32], x: &[f32], m: usize, k: usize, n: usize) -> Vec<f32> {
-    assert!(n >= 1 && n <= MAX_SKINNY_N, "skinny_matmul: n = {n} outside 1..={MAX_SKINNY_N}");
+    assert!((1..=MAX_SKINNY_N).contains(&n), "skinny_matmul: n = {n} outside 1..={MAX_SKINNY_N}");
     assert_eq!(w.len(), m * k, "skinny_matmul: w has {} values, not {m} x {k}", w.len());
     assert_eq!(x.len(), k * n, "skinny_matmul: x has {} values, not {k} x {n}", x.len());
     // Pad the columns to the kernel's width (4, 8, 16 or 32).

@@ -15,8 +15,8 @@ use crate::dataset::batches::crop_planes;
 use crate::dataset::sampler::push_chw;
 use crate::error::{Error, Result};
 use crate::policy::Policy;
-use crate::report::summary::FailedGrasps;
-use crate::sim::{GraspMiss, Observation, VecEnv};
+use crate::report::summary::{FailedGrasps, Placements};
+use crate::sim::{GraspMiss, Observation, Release, Task, VecEnv};
 
 /// Evaluation episodes use seeds from here on, apart from the demonstrations' seeds.
 pub const EVAL_SEED_OFFSET: u64 = 1_000_000;
@@ -30,6 +30,10 @@ pub struct Rollouts {
     pub grasps: Vec<bool>,
     /// Every episode's closings on a cube that held nothing.
     pub grasp_misses: Vec<GraspMiss>,
+    /// Every episode's grasped cubes, in order.
+    pub picks: Vec<usize>,
+    /// Every episode's releases of a held cube.
+    pub releases: Vec<Release>,
     /// Steps per episode.
     pub lengths: Vec<usize>,
     /// Seconds of each batched policy call, with its batch size.
@@ -52,6 +56,11 @@ impl Rollouts {
     /// The closings on a cube that held nothing, counted by failed test.
     pub fn failed_grasps(&self) -> FailedGrasps {
         FailedGrasps::count(&self.grasp_misses)
+    }
+
+    /// Releases on and beside their targets, and grasps of cubes `task` does not move.
+    pub fn placements(&self, task: &Task) -> Placements {
+        Placements::count(task, &self.picks, &self.releases)
     }
 
     /// Success rate in [0, 1].
@@ -175,6 +184,8 @@ pub fn evaluate(
     out.successes = envs.envs.iter().map(|e| e.success).collect();
     out.grasps = envs.envs.iter().map(|e| e.grasped).collect();
     out.grasp_misses = envs.envs.iter().flat_map(|e| e.grasp_misses.iter().copied()).collect();
+    out.picks = envs.envs.iter().flat_map(|e| e.picks.iter().copied()).collect();
+    out.releases = envs.envs.iter().flat_map(|e| e.releases.iter().copied()).collect();
     out.lengths = envs.envs.iter().map(|e| e.steps).collect();
     Ok(out)
 }

@@ -172,6 +172,18 @@ struct Options {
     /// U-Net widths, e.g. 64,128,256.
     #[arg(long, value_delimiter = ',')]
     down_dims: Option<Vec<usize>>,
+    /// Predicted steps per chunk.
+    #[arg(long)]
+    horizon: Option<usize>,
+    /// Observation steps the policy sees (the current one and those before it).
+    #[arg(long)]
+    n_obs_steps: Option<usize>,
+    /// Predicted steps executed before the policy is called again.
+    #[arg(long)]
+    n_action_steps: Option<usize>,
+    /// Peak learning rate.
+    #[arg(long)]
+    lr: Option<f64>,
     /// torchvision ResNet-18 weights (resnet18-f37072fd.pth) for --encoder pretrain/pretrain-fa.
     #[arg(long)]
     pretrained: Option<PathBuf>,
@@ -208,7 +220,11 @@ impl Options {
             batch_size,
             eval_episodes,
             eval_every,
-            down_dims
+            down_dims,
+            horizon,
+            n_obs_steps,
+            n_action_steps,
+            lr
         );
         if let Some(r) = self.resolution {
             c.crop = r.saturating_sub(c.resolution - c.crop);
@@ -345,7 +361,7 @@ fn main_result(cli: Cli) -> Result<()> {
             let (lo, hi) =
                 mimicgen_policy::report::summary::wilson_95(r.success_count(), r.successes.len());
             println!(
-                "{} on {} ({}): success {}/{} ({:.1}%, 95% CI [{:.1}, {:.1}]), grasped a cube {}/{}, closings on a cube that held nothing {}, chunk latency {:.1} ms",
+                "{} on {} ({}): success {}/{} ({:.1}%, 95% CI [{:.1}, {:.1}]), grasped a cube {}/{}, closings on a cube that held nothing {}, {}, chunk latency {:.1} ms",
                 config.method(),
                 config.task,
                 ckpt.display(),
@@ -357,6 +373,7 @@ fn main_result(cli: Cli) -> Result<()> {
                 r.grasp_count(),
                 r.successes.len(),
                 r.failed_grasps(),
+                r.placements(&config.task),
                 1000.0 * latency
             );
         }
@@ -457,6 +474,14 @@ mod tests {
             "10",
             "--down-dims",
             "8,16",
+            "--horizon",
+            "12",
+            "--n-obs-steps",
+            "2",
+            "--n-action-steps",
+            "6",
+            "--lr",
+            "0.0005",
         ]);
         let Some(Command::Train(a)) = cli.command else { panic!("train expected") };
         let c = a.opts.config().unwrap();
@@ -474,6 +499,7 @@ mod tests {
         );
         assert_eq!((c.steps, c.batch_size, c.eval_episodes, c.eval_every), (20, 4, 5, 10));
         assert_eq!(c.down_dims, vec![8, 16]);
+        assert_eq!((c.horizon, c.n_obs_steps, c.n_action_steps, c.lr), (12, 2, 6, 5e-4));
         assert_eq!(c.prediction, PredictionKind::Sample);
         assert_eq!(c.env().in_hand.fov_deg, 90.0);
     }

@@ -277,6 +277,7 @@ fn summarise(
         successes: r.success_count(),
         grasped: r.grasp_count(),
         failed_grasps: r.failed_grasps(),
+        placements: r.placements(&config.task),
         episodes: r.successes.len(),
         mean_episode_length: r.lengths.iter().sum::<usize>() as f64 / r.lengths.len().max(1) as f64,
         mean_success_length: (!ok.is_empty())

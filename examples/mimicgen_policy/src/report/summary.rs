@@ -2,7 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::sim::GraspMiss;
+use crate::sim::{GraspMiss, Release, Task};
 
 /// The 95% Wilson score interval of `k` successes in `n` trials, as fractions.
 pub fn wilson_95(k: usize, n: usize) -> (f64, f64) {
@@ -52,6 +52,60 @@ impl std::fmt::Display for FailedGrasps {
     }
 }
 
+/// What became of the cubes an evaluation's episodes grasped: releases on and beside their
+/// targets, and grasps of cubes the task leaves where they are.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Placements {
+    /// Grasps of a cube the task does not move (the green cube of Stack).
+    pub wrong_picks: usize,
+    /// Releases of a held cube.
+    pub releases: usize,
+    /// ... that left it resting on its target.
+    pub on_target: usize,
+    /// ... of a cube with a target, elsewhere.
+    pub beside: usize,
+    /// Median planar distance (cm) from the target's centre of the releases beside it.
+    pub median_miss_cm: Option<f64>,
+    /// Releases within 2 cm of where the cube was grasped (set down again, not carried).
+    #[serde(default)]
+    pub put_back: usize,
+}
+
+impl Placements {
+    /// The counts of `picks` (grasped cube indices) and `releases` in `task`.
+    pub fn count(task: &Task, picks: &[usize], releases: &[Release]) -> Self {
+        let mut misses: Vec<f64> = releases
+            .iter()
+            .filter(|r| !r.on_target)
+            .filter_map(|r| r.target_offset)
+            .map(|d| 100.0 * d)
+            .collect();
+        misses.sort_by(f64::total_cmp);
+        Self {
+            wrong_picks: picks.iter().filter(|&&c| !task.moves(c)).count(),
+            releases: releases.len(),
+            on_target: releases.iter().filter(|r| r.on_target).count(),
+            beside: misses.len(),
+            median_miss_cm: (!misses.is_empty()).then(|| misses[misses.len() / 2]),
+            put_back: releases.iter().filter(|r| r.carried < 0.02).count(),
+        }
+    }
+}
+
+impl std::fmt::Display for Placements {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} releases, {} on the target, {} within 2 cm of where it was grasped",
+            self.releases, self.on_target, self.put_back
+        )?;
+        if let Some(m) = self.median_miss_cm {
+            write!(f, ", {} beside it (median {m:.1} cm from its centre)", self.beside)?;
+        }
+        write!(f, "; {} grasps of a cube the task does not move", self.wrong_picks)
+    }
+}
+
 /// One closed-loop evaluation during or after training.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EvalPoint {
@@ -88,6 +142,9 @@ pub struct Summary {
     /// Closings of the final evaluation that held nothing, by cause.
     #[serde(default)]
     pub failed_grasps: FailedGrasps,
+    /// Releases and wrong grasps of the final evaluation.
+    #[serde(default)]
+    pub placements: Placements,
     /// Episodes of the final evaluation.
     pub episodes: usize,
     /// Mean episode length (steps), all episodes.
@@ -127,6 +184,7 @@ impl Summary {
              | success | **{}** ({}/{}), 95% CI [{}, {}] |\n\
              | grasped a cube | {}/{} |\n\
              | closings on a cube that held nothing | {} |\n\
+             | releases of a held cube | {} |\n\
              | episode length | {:.1} steps (successful: {}) |\n\
              | demos / seed | {} / {} |\n\
              | training | {} steps, final loss {:.4}, {:.1} s |\n\
@@ -146,6 +204,7 @@ impl Summary {
             self.grasped,
             self.episodes,
             self.failed_grasps,
+            self.placements,
             self.mean_episode_length,
             self.mean_success_length.map_or("none".into(), |l| format!("{l:.1}")),
             self.demos,
@@ -207,5 +266,43 @@ mod tests {
         ]);
         assert_eq!(f, FailedGrasps { closings: 3, off_centre: 2, misaligned: 1, wrong_height: 1 });
         assert_eq!(f.to_string(), "3 (off centre 2, misaligned 1, wrong height 1)");
+    }
+
+    #[test]
+    fn placements_count_releases_on_and_beside_the_target_and_wrong_picks() {
+        let task = Task { kind: crate::sim::TaskKind::Stack, level: crate::sim::Level::D1 };
+        let r = |cube, target_offset, on_target, carried| Release {
+            cube,
+            target_offset,
+            on_target,
+            carried,
+            held_steps: 5,
+        };
+        let p = Placements::count(
+            &task,
+            &[0, 1, 0, 0],
+            &[
+                r(0, Some(0.01), true, 0.2),
+                r(0, Some(0.04), false, 0.01),
+                r(0, Some(0.03), false, 0.15),
+                r(1, None, false, 0.0),
+            ],
+        );
+        assert_eq!(
+            p,
+            Placements {
+                wrong_picks: 1,
+                releases: 4,
+                on_target: 1,
+                beside: 2,
+                median_miss_cm: Some(4.0),
+                put_back: 2,
+            }
+        );
+        assert_eq!(
+            p.to_string(),
+            "4 releases, 1 on the target, 2 within 2 cm of where it was grasped, 2 beside it (median 4.0 cm from its centre); 1 grasps of a cube the task does not move"
+        );
+        assert_eq!(Placements::count(&task, &[], &[]).median_miss_cm, None);
     }
 }

@@ -53,6 +53,22 @@ impl Observation {
     }
 }
 
+/// A held cube let go of, and where it came to rest relative to the cube the task places it on.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Release {
+    /// The released cube.
+    pub cube: usize,
+    /// Planar distance (m) from the released cube's centre to its target's centre, if the task
+    /// places this cube on another one.
+    pub target_offset: Option<f64>,
+    /// Whether it rests on its target.
+    pub on_target: bool,
+    /// Planar distance (m) from where the cube was grasped.
+    pub carried: f64,
+    /// Steps it was held.
+    pub held_steps: usize,
+}
+
 /// An episode in progress.
 #[derive(Clone, Debug)]
 pub struct Env {
@@ -68,6 +84,12 @@ pub struct Env {
     pub grasped: bool,
     /// Every closing on a cube between the fingers that held nothing, and why.
     pub grasp_misses: Vec<GraspMiss>,
+    /// Every cube grasped, in order (a cube let go of and grasped again counts twice).
+    pub picks: Vec<usize>,
+    /// Every release of a held cube, in order.
+    pub releases: Vec<Release>,
+    /// Where and at which step the held cube was grasped.
+    picked: Option<(nalgebra::Vector2<f64>, usize)>,
     scratch: Vec<f64>,
 }
 
@@ -81,6 +103,9 @@ impl Env {
             success: false,
             grasped: false,
             grasp_misses: vec![],
+            picks: vec![],
+            releases: vec![],
+            picked: None,
             scratch: vec![],
         }
     }
@@ -117,10 +142,33 @@ impl Env {
         if self.done() {
             return;
         }
+        let before = self.world.held();
         self.grasp_misses.extend(self.world.step(target, grip));
         self.steps += 1;
-        self.grasped |= self.world.held().is_some();
+        let after = self.world.held();
+        if before != after {
+            if let Some(cube) = before {
+                self.releases.push(self.release_of(cube));
+            }
+            self.picks.extend(after);
+            self.picked = after.map(|c| (self.world.cubes[c].pos.xy(), self.steps));
+        }
+        self.grasped |= after.is_some();
         self.success = self.config.task.success(&self.world);
+    }
+
+    fn release_of(&self, cube: usize) -> Release {
+        let target = self.config.task.target_of(cube);
+        let here = self.world.cubes[cube].pos.xy();
+        let (from, at) = self.picked.unwrap_or((here, self.steps));
+        Release {
+            carried: (here - from).norm(),
+            held_steps: self.steps - at,
+            cube,
+            target_offset: target
+                .map(|t| (self.world.cubes[cube].pos.xy() - self.world.cubes[t].pos.xy()).norm()),
+            on_target: target.is_some_and(|t| self.world.rests_on(cube, t)),
+        }
     }
 
     /// The flat simulator state stored as robomimic's `states`: gripper (x, y, z, yaw, width),
@@ -133,5 +181,68 @@ impl Env {
         }
         s.push(self.world.held().map_or(-1.0, |i| i as f64));
         s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::Vector3;
+
+    use super::*;
+    use crate::expert::Expert;
+    use crate::sim::task::{Level, TaskKind};
+    use crate::sim::world::gripper_pose;
+
+    /// Runs the expert until it holds a cube, then carries the cube 12 cm along x and opens.
+    fn carry_aside_and_open(kind: TaskKind, seed: u64) -> Env {
+        let task = Task { kind, level: Level::D1 };
+        let mut env = Env::new(EnvConfig::new(task, 16), seed);
+        let mut expert = Expert::new(&task, &env.world, seed);
+        while env.world.held().is_none() {
+            let (target, grip) = expert.act(&env.world);
+            env.step(&target, grip);
+            assert!(!env.done(), "seed {seed}: no grasp");
+        }
+        let g = env.world.gripper.clone();
+        let away = gripper_pose(g.pos + Vector3::new(0.12, 0.0, 0.08), g.yaw);
+        for _ in 0..10 {
+            env.step(&away, 1.0);
+        }
+        env.step(&away, -1.0);
+        env
+    }
+
+    #[test]
+    fn an_expert_stack_picks_the_red_cube_and_releases_it_on_the_green_one() {
+        let task = Task { kind: TaskKind::Stack, level: Level::D1 };
+        for seed in 0..5 {
+            let mut env = Env::new(EnvConfig::new(task, 16), seed);
+            let mut expert = Expert::new(&task, &env.world, seed);
+            while !env.done() {
+                let (target, grip) = expert.act(&env.world);
+                env.step(&target, grip);
+            }
+            assert!(env.success, "seed {seed}");
+            assert_eq!(env.picks, vec![0], "seed {seed}");
+            let [r] = env.releases[..] else { panic!("seed {seed}: {:?}", env.releases) };
+            assert!(r.on_target && r.cube == 0, "seed {seed}: {r:?}");
+            assert!(r.target_offset.unwrap() < env.world.cubes[1].size / 2.0, "seed {seed}: {r:?}");
+        }
+    }
+
+    #[test]
+    fn a_release_beside_the_target_records_its_distance() {
+        let env = carry_aside_and_open(TaskKind::Stack, 3);
+        let [r] = env.releases[..] else { panic!("{:?}", env.releases) };
+        let (red, green) = (&env.world.cubes[0], &env.world.cubes[1]);
+        let d = (red.pos.xy() - green.pos.xy()).norm();
+        assert!(!r.on_target && !env.success, "{r:?}");
+        assert!((r.target_offset.unwrap() - d).abs() < 1e-12, "{r:?} against {d}");
+        assert!((r.carried - 0.12).abs() < 0.005 && r.held_steps == 11, "{r:?}");
+        // A lifted cube has no target: its release records none.
+        let env = carry_aside_and_open(TaskKind::Lift, 3);
+        assert_eq!(env.picks, vec![0]);
+        let [r] = env.releases[..] else { panic!("{:?}", env.releases) };
+        assert_eq!((r.cube, r.target_offset, r.on_target), (0, None, false));
     }
 }

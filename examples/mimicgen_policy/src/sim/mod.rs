@@ -7,7 +7,7 @@ pub mod task;
 pub mod vec_env;
 pub mod world;
 
-pub use env::{Env, EnvConfig, Observation};
+pub use env::{Env, EnvConfig, Observation, Release};
 pub use task::{Level, Task, TaskKind};
 pub use vec_env::VecEnv;
 pub use world::{GraspMiss, World};

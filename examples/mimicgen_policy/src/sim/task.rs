@@ -123,6 +123,20 @@ impl Task {
         }
     }
 
+    /// The cube that cube `cube` must be placed on, if the task moves it onto one.
+    pub fn target_of(&self, cube: usize) -> Option<usize> {
+        match (self.kind, cube) {
+            (TaskKind::Stack | TaskKind::StackThree, 0) => Some(1),
+            (TaskKind::StackThree, 2) => Some(0),
+            _ => None,
+        }
+    }
+
+    /// Whether the task picks cube `cube` up (every other cube stays where it spawned).
+    pub fn moves(&self, cube: usize) -> bool {
+        cube == 0 || self.target_of(cube).is_some()
+    }
+
     /// Whether `world` is a success state of this task.
     pub fn success(&self, world: &World) -> bool {
         match self.kind {

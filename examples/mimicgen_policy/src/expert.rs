@@ -15,8 +15,8 @@
 //! the demonstrations then show the gripper slightly off the expert's path and the action that
 //! brings it back, the states a learned policy drifts into. In some episodes it also fumbles
 //! its first grasp (the executed descent is off centre or misaligned, so the closing holds
-//! nothing); every expert retries a closing that held nothing (open, rise, align, descend,
-//! close), so those demonstrations show the recovery.
+//! nothing); every expert retries a closing that held nothing (rise closed, as a lift starts,
+//! then open, align, descend, close), so those demonstrations show the recovery.
 
 use std::f64::consts::PI;
 
@@ -24,7 +24,7 @@ use nalgebra::{Vector2, Vector3};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
-use crate::sim::world::{gripper_pose, rot2, wrap_angle, wrap_quarter, World};
+use crate::sim::world::{gripper_pose, rot2, wrap_angle, wrap_quarter, World, MAX_WIDTH};
 use crate::sim::{Task, TaskKind};
 use equi_core::se3::Pose;
 
@@ -69,6 +69,8 @@ enum Stage {
     Align(usize),
     Descend(usize),
     Close,
+    Recover(usize),
+    Reopen,
     Lift,
     Raise,
     MoveOver(usize),
@@ -188,12 +190,13 @@ impl Expert {
             let reached = self.advance(goal, goal_yaw, speed);
             match stage {
                 Stage::Close => self.grip = 1.0,
-                Stage::Release => self.grip = -1.0,
+                Stage::Release | Stage::Reopen => self.grip = -1.0,
                 _ => {}
             }
             let settled = match stage {
                 Stage::Close => self.waited >= self.style.close_steps,
                 Stage::Release => self.waited >= self.style.release_steps,
+                Stage::Reopen => world.gripper.width >= MAX_WIDTH - 1e-9 || self.waited >= 6,
                 Stage::Done => false,
                 _ => {
                     // The gripper has caught up with the last executed pose.
@@ -210,11 +213,23 @@ impl Expert {
                     self.fumble = None;
                 }
                 if stage == Stage::Close && world.grasp.is_none() {
-                    // Held nothing: open and go back to the alignment above the cube.
-                    self.grip = -1.0;
-                    while !matches!(self.plan[self.stage], Stage::Align(_)) {
-                        self.stage -= 1;
-                    }
+                    // Held nothing: rise closed as a lift would, then open and try again from
+                    // the alignment above the cube. The chunk a policy plans at a closing is the
+                    // same whether it holds; the choice to open comes where the closed, empty
+                    // fingers show.
+                    let c = self.plan[..self.stage]
+                        .iter()
+                        .rev()
+                        .find_map(|s| match s {
+                            Stage::Descend(c) => Some(*c),
+                            _ => None,
+                        })
+                        .expect("a closing follows a descent");
+                    use Stage::*;
+                    self.plan.splice(
+                        self.stage..self.stage,
+                        [Recover(c), Reopen, Align(c), Descend(c), Close],
+                    );
                 }
                 self.waypoint = None;
                 continue;
@@ -284,6 +299,9 @@ impl Expert {
                 let cube = &world.cubes[c];
                 (lifted(self.carrot.xy(), cube.pos.z + s.grasp_height), self.yaw)
             }
+            Stage::Recover(c) => {
+                (lifted(self.carrot.xy(), world.cubes[c].top() + PREGRASP), self.yaw)
+            }
             Stage::Lift => (lifted(self.carrot.xy(), s.carry), self.yaw),
             Stage::Raise => {
                 let z = world.grasp.map_or(s.carry, |g| world.cubes[g.cube].pos.z + g.drop + 0.14);
@@ -303,7 +321,7 @@ impl Expert {
                 (lifted(self.carrot.xy(), base.top() + half + drop + 0.006), self.yaw)
             }
             Stage::Retreat => (self.carrot + Vector3::new(0.0, 0.0, 0.06), self.yaw),
-            Stage::Close | Stage::Release | Stage::Done => here,
+            Stage::Close | Stage::Reopen | Stage::Release | Stage::Done => here,
         }
     }
 }
@@ -351,9 +369,14 @@ mod tests {
                 fumbled += usize::from(expert.fumble.is_some());
                 let mut closings = 0;
                 let mut was_closing = false;
+                let mut openings_while_empty = vec![];
                 while !env.done() {
                     let (_, grip) = expert.act(&env.world);
                     closings += usize::from(grip > 0.0 && !was_closing);
+                    if was_closing && grip <= 0.0 && env.world.held().is_none() {
+                        let g = &env.world.gripper;
+                        openings_while_empty.push((g.pos.z - env.world.cubes[0].top(), g.width));
+                    }
                     was_closing = grip > 0.0;
                     env.step(&expert.executed(), grip);
                 }
@@ -362,6 +385,12 @@ mod tests {
                     missed += 1;
                     // One closing that held nothing, then the retry's closing.
                     assert_eq!(closings, 2, "{kind} seed {seed}: {:?}", env.grasp_misses);
+                    // It opens only once risen, closed, to the alignment height: the empty
+                    // fingers show before the demonstration departs from a lift.
+                    let [(dz, width)] = openings_while_empty[..] else {
+                        panic!("{kind} seed {seed}: {openings_while_empty:?}")
+                    };
+                    assert!(dz > PREGRASP - 0.004 && width < 1e-9, "{kind} seed {seed}: {dz} {width}");
                 }
             }
             assert!(missed > 0 && missed <= fumbled, "{kind}: {missed} missed, {fumbled} fumbled");

@@ -390,7 +390,10 @@ mod tests {
                     let [(dz, width)] = openings_while_empty[..] else {
                         panic!("{kind} seed {seed}: {openings_while_empty:?}")
                     };
-                    assert!(dz > PREGRASP - 0.004 && width < 1e-9, "{kind} seed {seed}: {dz} {width}");
+                    assert!(
+                        dz > PREGRASP - 0.004 && width < 1e-9,
+                        "{kind} seed {seed}: {dz} {width}"
+                    );
                 }
             }
             assert!(missed > 0 && missed <= fumbled, "{kind}: {missed} missed, {fumbled} fumbled");

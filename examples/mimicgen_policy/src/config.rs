@@ -143,11 +143,12 @@ impl PredictionKind {
 pub enum Preset {
     /// Sized for a 2-core CPU (one observation step, 40 px renders without random crop, a C8
     /// encoder of 2-2-4-8-16-32 regular fields, a [64, 128, 256] U-Net predicting the clean
-    /// actions, 2000 steps of batch 16, DDIM-16 at evaluation).
+    /// actions, 3000 steps of batch 16, DDIM-16 at evaluation).
     ///
-    /// Batch 16 rather than 32 at the same number of samples: twice the optimizer steps for
-    /// about 1.2x the time (Stack D1, seed 0: 13/50 successes and 48/50 grasps, against 6/50
-    /// and 34/50 with 1000 steps of batch 32).
+    /// Batch 16 rather than 32: more optimizer steps per second (Stack D1, seed 0, the expert
+    /// that opened at once after an empty closing: 13/50 successes and 48/50 grasps with 2000
+    /// steps of batch 16, 6/50 and 34/50 with 1000 steps of batch 32). 3000 steps rather than
+    /// 2000: 17/50 against 7/50 on seed 0 with the current expert.
     Cpu,
     /// The paper's hyper-parameters (DESIGN.md section 7), for a GPU.
     Paper,
@@ -258,7 +259,7 @@ impl RunConfig {
                 cnn_width: 16,
                 train_timesteps: 100,
                 batch_size: 16,
-                steps: 2000,
+                steps: 3000,
                 lr: 1e-3,
                 warmup_steps: 100,
                 eval_every: 1000,

@@ -54,7 +54,8 @@ fn training_windows_match_what_evaluation_feeds_the_policy() {
 
         // The same episode live (demo 0 of generate(.., seed 5) is episode 5 when it succeeds).
         let mut env = Env::new(cfg.env(), 5);
-        let mut expert = Expert::new(&cfg.task, &env.world, 5);
+        // The generator's expert: perturbed, the executed pose stepped, the clean one recorded.
+        let mut expert = Expert::new(&cfg.task, &env.world, 5).perturbed(5);
         let mut history: VecDeque<Observation> = VecDeque::new();
         let off = (cfg.resolution - cfg.crop) / 2;
         let mut checked = 0;
@@ -99,8 +100,8 @@ fn training_windows_match_what_evaluation_feeds_the_policy() {
                 }
             }
             checked += 1;
-            let (target, grip) = expert.act(&env.world);
-            env.step(&target, grip);
+            let (_, grip) = expert.act(&env.world);
+            env.step(&expert.executed(), grip);
         }
         assert!(checked > 20, "{checked} steps");
         let _ = std::fs::remove_dir_all(&dir);

@@ -50,6 +50,15 @@ enum Command {
         /// Backend to run on (may differ from training).
         #[arg(long, value_enum, default_value = "flex")]
         device: DeviceKind,
+        /// Sampler (default: the checkpoint's).
+        #[arg(long, value_enum)]
+        sampler: Option<SamplerKind>,
+        /// DDIM steps (default: the checkpoint's).
+        #[arg(long)]
+        ddim_steps: Option<usize>,
+        /// Predicted steps executed per chunk (default: the checkpoint's).
+        #[arg(long)]
+        n_action_steps: Option<usize>,
     },
     /// Seconds per action chunk at batch 1 (encoder once + every denoising step) of the
     /// configured policy, with random weights.
@@ -355,16 +364,27 @@ fn main_result(cli: Cli) -> Result<()> {
                 output.display()
             );
         }
-        Command::Eval { checkpoint, episodes, device } => {
+        Command::Eval { checkpoint, episodes, device, sampler, ddim_steps, n_action_steps } => {
             let ckpt = pipeline::resolve_checkpoint(&checkpoint)?;
-            let (config, r, latency) = pipeline::eval_checkpoint(&ckpt, episodes, device, true)?;
+            let adjust = |c: &mut RunConfig| {
+                c.sampler = sampler.unwrap_or(c.sampler);
+                c.ddim_steps = ddim_steps.unwrap_or(c.ddim_steps);
+                c.n_action_steps = n_action_steps.unwrap_or(c.n_action_steps);
+            };
+            let (config, r, latency) =
+                pipeline::eval_checkpoint(&ckpt, episodes, device, adjust, true)?;
+            let sampler = match config.sampler {
+                SamplerKind::Ddpm => format!("DDPM-{}", config.train_timesteps),
+                SamplerKind::Ddim => format!("DDIM-{}", config.ddim_steps),
+            };
             let (lo, hi) =
                 mimicgen_policy::report::summary::wilson_95(r.success_count(), r.successes.len());
             println!(
-                "{} on {} ({}): success {}/{} ({:.1}%, 95% CI [{:.1}, {:.1}]), grasped a cube {}/{}, closings on a cube that held nothing {}, {}, chunk latency {:.1} ms",
+                "{} on {} ({}, {sampler}, {} steps per chunk): success {}/{} ({:.1}%, 95% CI [{:.1}, {:.1}]), grasped a cube {}/{}, closings on a cube that held nothing {}, {}, chunk latency {:.1} ms",
                 config.method(),
                 config.task,
                 ckpt.display(),
+                config.n_action_steps,
                 r.success_count(),
                 r.successes.len(),
                 100.0 * r.success_rate(),

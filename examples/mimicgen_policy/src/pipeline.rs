@@ -368,16 +368,19 @@ pub fn write_report(
 }
 
 /// Evaluates a checkpoint folder on `device` (its config and normalisers come from the
-/// checkpoint); writes nothing.
+/// checkpoint, with `adjust` applied: evaluation-time settings); writes nothing.
 pub fn eval_checkpoint(
     ckpt: &Path,
     episodes: Option<usize>,
     device: crate::config::DeviceKind,
+    adjust: impl FnOnce(&mut RunConfig),
     progress: bool,
 ) -> Result<(RunConfig, Rollouts, f64)> {
     let d = device.device();
-    let (mut config, policy) = crate::train::load_checkpoint(ckpt, &d)?;
-    config.device = device;
+    let (config, policy) = crate::train::load_checkpoint_as(ckpt, &d, |c| {
+        adjust(c);
+        c.device = device;
+    })?;
     let n = episodes.unwrap_or(config.eval_episodes);
     let b = bar(progress, 0, "evaluate");
     let r = evaluate(&policy, &config, n, false, &b, &d)?;

@@ -103,6 +103,17 @@ pub fn train(
 /// Loads the EMA policy of a checkpoint directory (`step-N/` with `config.json` and
 /// `ema.bpk`) onto `device`.
 pub fn load_checkpoint(dir: &Path, device: &Device) -> Result<(RunConfig, Policy)> {
+    load_checkpoint_as(dir, device, |_| {})
+}
+
+/// [`load_checkpoint`] with `adjust` applied to the saved configuration before the policy is
+/// built: evaluation-time settings (sampler, DDIM steps, executed steps per chunk) that leave
+/// the weights as they are. The adjusted configuration must still validate.
+pub fn load_checkpoint_as(
+    dir: &Path,
+    device: &Device,
+    adjust: impl FnOnce(&mut RunConfig),
+) -> Result<(RunConfig, Policy)> {
     let cfg_path = dir.join("config.json");
     if !cfg_path.is_file() {
         return Err(Error::Invalid(format!(
@@ -110,7 +121,9 @@ pub fn load_checkpoint(dir: &Path, device: &Device) -> Result<(RunConfig, Policy
             dir.display()
         )));
     }
-    let config = RunConfig::load(&cfg_path)?;
+    let mut config = RunConfig::load(&cfg_path)?;
+    adjust(&mut config);
+    config.validate()?;
     let skeleton = policy::untrained(&config, device)?;
     let ema = dir.join("ema.bpk");
     let policy = skeleton.try_load_file(&ema).map_err(|e| Error::Dataset {

@@ -111,14 +111,19 @@ fn a_tiny_run_writes_every_report_file_and_its_checkpoint_evaluates_alone() {
         .to_string_lossy()
         .ends_with(".tmp")));
 
-    // The checkpoint alone (config and normalisers inside), on another backend.
+    // The checkpoint alone (config and normalisers inside), on another backend, with
+    // evaluation-time settings of its own.
     let o = bin(&["eval", out, "--episodes", "2", "--device", "ndarray"]);
     assert!(o.status.success(), "eval failed: {}", stderr(&o));
-    assert!(
-        String::from_utf8_lossy(&o.stdout).contains("success"),
-        "{}",
-        String::from_utf8_lossy(&o.stdout)
-    );
+    let line = String::from_utf8_lossy(&o.stdout).to_string();
+    assert!(line.contains("success") && line.contains("DDIM-16, 8 steps per chunk"), "{line}");
+    let o = bin(&["eval", out, "--episodes", "1", "--sampler", "ddpm", "--n-action-steps", "4"]);
+    assert!(o.status.success(), "eval failed: {}", stderr(&o));
+    let line = String::from_utf8_lossy(&o.stdout).to_string();
+    assert!(line.contains("DDPM-100, 4 steps per chunk"), "{line}");
+    let o = bin(&["eval", out, "--episodes", "1", "--n-action-steps", "40"]);
+    let e = stderr(&o);
+    assert!(!o.status.success() && e.lines().count() == 1 && e.contains("horizon 16"), "{e}");
 
     // A checkpoint whose weights do not match its configuration (another encoder).
     let ckpt = dir.join("step-00000004");

@@ -211,25 +211,25 @@ impl Expert {
                 self.stage += 1;
                 if stage == Stage::Close {
                     self.fumble = None;
-                }
-                if stage == Stage::Close && world.grasp.is_none() {
-                    // Held nothing: rise closed as a lift would, then open and try again from
-                    // the alignment above the cube. The chunk a policy plans at a closing is the
-                    // same whether it holds; the choice to open comes where the closed, empty
-                    // fingers show.
-                    let c = self.plan[..self.stage]
-                        .iter()
-                        .rev()
-                        .find_map(|s| match s {
-                            Stage::Descend(c) => Some(*c),
-                            _ => None,
-                        })
-                        .expect("a closing follows a descent");
-                    use Stage::*;
-                    self.plan.splice(
-                        self.stage..self.stage,
-                        [Recover(c), Reopen, Align(c), Descend(c), Close],
-                    );
+                    if world.grasp.is_none() {
+                        // Held nothing: rise closed as a lift would, then open and try again
+                        // from the alignment above the cube. The chunk a policy plans at a
+                        // closing is the same whether it holds; the choice to open comes where
+                        // the closed, empty fingers show.
+                        let c = self.plan[..self.stage]
+                            .iter()
+                            .rev()
+                            .find_map(|s| match s {
+                                Stage::Descend(c) => Some(*c),
+                                _ => None,
+                            })
+                            .expect("a closing follows a descent");
+                        use Stage::*;
+                        self.plan.splice(
+                            self.stage..self.stage,
+                            [Recover(c), Reopen, Align(c), Descend(c), Close],
+                        );
+                    }
                 }
                 self.waypoint = None;
                 continue;

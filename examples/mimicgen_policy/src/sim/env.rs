@@ -165,8 +165,7 @@ impl Env {
             carried: (here - from).norm(),
             held_steps: self.steps - at,
             cube,
-            target_offset: target
-                .map(|t| (self.world.cubes[cube].pos.xy() - self.world.cubes[t].pos.xy()).norm()),
+            target_offset: target.map(|t| (here - self.world.cubes[t].pos.xy()).norm()),
             on_target: target.is_some_and(|t| self.world.rests_on(cube, t)),
         }
     }

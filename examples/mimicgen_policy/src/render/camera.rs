@@ -46,7 +46,12 @@ impl CameraConfig {
 }
 
 /// Height of the eye-in-hand camera above the TCP, on the approach axis (m).
-pub const EYE_IN_HAND_OFFSET: f64 = 0.1;
+///
+/// 0.15 rather than 0.1: seen from 0.1 m a held cube covers a third of the image width, and a
+/// policy that lost sight of the green cube released where it could not see it (51 of 127
+/// releases more than 20 cm from it on a 3000-step checkpoint). Stack D1, seed 0, the CPU
+/// preset: 24/50 successes at 0.15 against 17/50 at 0.1.
+pub const EYE_IN_HAND_OFFSET: f64 = 0.15;
 
 /// The eye-in-hand camera's pose: the gripper frame moved back along its approach axis. Image
 /// right is the finger axis; seen from above at yaw 0, image right is world x and image up is

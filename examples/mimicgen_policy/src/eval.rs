@@ -12,7 +12,7 @@ use equi_core::se3::Pose;
 
 use crate::config::{ObservationKind, RunConfig};
 use crate::dataset::batches::crop_planes;
-use crate::dataset::sampler::push_chw;
+use crate::dataset::sampler::{gripper_state, push_chw, GRIPPER_STATE};
 use crate::error::{Error, Result};
 use crate::policy::Policy;
 use crate::report::summary::{FailedGrasps, Placements};
@@ -94,9 +94,13 @@ pub fn observation_batch(
             images.extend(crop_planes(&planes, n, s, off, off));
         }
         let poses: Vec<Pose> = h.iter().map(Observation::eef_pose).collect();
-        let gripper: Vec<f64> = h.iter().flat_map(|o| o.gripper_qpos).collect();
+        let gripper: Vec<f64> = h
+            .iter()
+            .zip(&poses)
+            .flat_map(|(o, pose)| gripper_state(o.gripper_qpos, pose))
+            .collect();
         let p = proprio_rep
-            .encode(&poses, &gripper, 2)
+            .encode(&poses, &gripper, GRIPPER_STATE)
             .map_err(|e| Error::Invalid(format!("proprioception: {e}")))?;
         proprio.extend(p.into_iter().map(|v| v as f32));
         currents.push(*poses.last().expect("a non-empty history"));

@@ -73,10 +73,24 @@ pub struct Window {
     pub current: Pose,
 }
 
+/// Values of the gripper state per observation step: the two finger positions and the TCP's
+/// height (world z).
+///
+/// The height is invariant under the planar symmetry (rotations about the vertical and
+/// translations on the table), and it is what tells a cube just grasped on the table from a
+/// cube held over the green one: with one observation step the gripper-relative pose is the
+/// identity, and in the eye-in-hand image both look alike (a held cube over a hidden one).
+pub const GRIPPER_STATE: usize = 3;
+
+/// The gripper state of one step (see [`GRIPPER_STATE`]).
+pub fn gripper_state(finger_qpos: [f64; 2], pose: &Pose) -> [f64; GRIPPER_STATE] {
+    [finger_qpos[0], finger_qpos[1], pose.position()[2]]
+}
+
 impl WindowSpec {
-    /// Proprioception width per step (2 finger positions).
+    /// Proprioception width per step.
     pub fn proprio_dim(&self) -> usize {
-        self.proprio.dim_per_step(2)
+        self.proprio.dim_per_step(GRIPPER_STATE)
     }
 
     /// Image channels.
@@ -110,12 +124,14 @@ impl WindowSpec {
             }
         }
         let poses: Vec<Pose> = obs.iter().map(|&s| t.poses[s]).collect();
-        let gripper: Vec<f64> =
-            obs.iter().flat_map(|&s| [t.gripper[2 * s], t.gripper[2 * s + 1]]).collect();
+        let gripper: Vec<f64> = obs
+            .iter()
+            .flat_map(|&s| gripper_state([t.gripper[2 * s], t.gripper[2 * s + 1]], &t.poses[s]))
+            .collect();
         let current = *poses.last().expect("n_obs_steps >= 1");
         let proprio = self
             .proprio
-            .encode(&poses, &gripper, 2)
+            .encode(&poses, &gripper, GRIPPER_STATE)
             .map_err(|e| Error::Invalid(format!("proprioception: {e}")))?;
         let mut actions = Vec::with_capacity(steps.len() * ACTION_DIM);
         for &s in steps {

@@ -86,6 +86,10 @@ fn training_windows_match_what_evaluation_feeds_the_policy() {
                 p.iter().zip(&q).all(|(a, b)| (a - b).abs() < 1e-6),
                 "step {step}: proprio {p:?} vs {q:?}"
             );
+            // The gripper state of the current step ends with the TCP's height.
+            let z = history.back().expect("a history").eef_pos[2] as f32;
+            let last = q[q.len() - 1];
+            assert!((last - z).abs() < 1e-6, "step {step}: proprio ends with {last}, not z {z}");
             // Decoding the encoded window at the live pose gives the recorded targets.
             let mut flat = values(train_actions);
             cfg.actions.representation().decode_batch(&currents, &mut flat, cfg.horizon).unwrap();

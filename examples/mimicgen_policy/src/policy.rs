@@ -14,7 +14,7 @@ use equi_nn::encoder::{
 };
 
 use crate::config::{EncoderKind, RunConfig, SamplerKind};
-use crate::dataset::sampler::GRIPPER_STATE;
+use crate::dataset::sampler::{proprio_dim, GRIPPER_STATE};
 use crate::error::{Error, Result};
 
 /// The image encoders of the study behind one module (a policy holds one, so the variants'
@@ -118,7 +118,7 @@ pub fn encoder(config: &RunConfig, device: &Device) -> Result<Encoder> {
 
 /// The diffusion policy configuration.
 pub fn policy_config(config: &RunConfig) -> DiffusionPolicyConfig {
-    let proprio = config.proprio.representation().dim_per_step(GRIPPER_STATE);
+    let proprio = proprio_dim(config.proprio.representation());
     DiffusionPolicyConfig::new(
         proprio,
         ConditionalUnet1dConfig::new(10)
@@ -165,8 +165,7 @@ pub fn build(
 ) -> Result<Policy> {
     let p = config.proprio.representation();
     let a = LinearNormalizer::fit(actions, 10, &action_modes(), device)?;
-    let q =
-        LinearNormalizer::fit(proprio, p.dim_per_step(GRIPPER_STATE), &proprio_modes(p), device)?;
+    let q = LinearNormalizer::fit(proprio, proprio_dim(p), &proprio_modes(p), device)?;
     Ok(policy_config(config).init(encoder(config, device)?, a, q, device)?)
 }
 
@@ -174,7 +173,7 @@ pub fn build(
 /// skeleton a checkpoint is loaded into (its normalisers are part of the record), or a model
 /// to time.
 pub fn untrained(config: &RunConfig, device: &Device) -> Result<Policy> {
-    let p = config.proprio.representation().dim_per_step(GRIPPER_STATE);
+    let p = proprio_dim(config.proprio.representation());
     build(config, &[0.0; 10], &vec![0.0; p], device)
 }
 

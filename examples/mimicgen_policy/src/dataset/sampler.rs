@@ -82,6 +82,11 @@ pub struct Window {
 /// identity, and in the eye-in-hand image both look alike (a held cube over a hidden one).
 pub const GRIPPER_STATE: usize = 3;
 
+/// Proprioception width per observation step of representation `p`.
+pub fn proprio_dim(p: ProprioRepresentation) -> usize {
+    p.dim_per_step(GRIPPER_STATE)
+}
+
 /// The gripper state of one step (see [`GRIPPER_STATE`]).
 pub fn gripper_state(finger_qpos: [f64; 2], pose: &Pose) -> [f64; GRIPPER_STATE] {
     [finger_qpos[0], finger_qpos[1], pose.position()[2]]
@@ -90,7 +95,7 @@ pub fn gripper_state(finger_qpos: [f64; 2], pose: &Pose) -> [f64; GRIPPER_STATE]
 impl WindowSpec {
     /// Proprioception width per step.
     pub fn proprio_dim(&self) -> usize {
-        self.proprio.dim_per_step(GRIPPER_STATE)
+        proprio_dim(self.proprio)
     }
 
     /// Image channels.
@@ -126,7 +131,8 @@ impl WindowSpec {
         let poses: Vec<Pose> = obs.iter().map(|&s| t.poses[s]).collect();
         let gripper: Vec<f64> = obs
             .iter()
-            .flat_map(|&s| gripper_state([t.gripper[2 * s], t.gripper[2 * s + 1]], &t.poses[s]))
+            .zip(&poses)
+            .flat_map(|(&s, pose)| gripper_state([t.gripper[2 * s], t.gripper[2 * s + 1]], pose))
             .collect();
         let current = *poses.last().expect("n_obs_steps >= 1");
         let proprio = self

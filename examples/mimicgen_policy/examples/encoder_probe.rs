@@ -1,0 +1,105 @@
+//! Diagnostic: does a policy's image encoder tell where each cube is?
+//!
+//! `cargo run --release --example encoder_probe -- CHECKPOINT [SCENES]`, or
+//! `-- --untrained SEED [SCENES]` for the default configuration's random initialisation.
+//! Encodes the first eye-in-hand observation of SCENES seeded evaluation scenes (default 1200),
+//! fits a ridge regression from the features to each cube's planar offset in the gripper
+//! frame on the first three quarters and prints R^2 on the last quarter (1: the offset is a
+//! linear function of the features; 0: no better than its mean).
+
+use std::collections::VecDeque;
+use std::path::Path;
+
+use burn::tensor::{Device, Tensor};
+use equi_nn::encoder::ImageEncoder;
+use mimicgen_policy::config::{Preset, RunConfig};
+use mimicgen_policy::eval::{observation_batch, EVAL_SEED_OFFSET};
+use mimicgen_policy::policy;
+use mimicgen_policy::sim::VecEnv;
+use mimicgen_policy::train::load_checkpoint;
+use nalgebra::{DMatrix, DVector, Vector2};
+
+/// Held-out R^2 of a ridge fit `y ~ [x, 1]`, trained on the first `train` rows of `x`
+/// (`[n, d]`); the ridge is 1e-2 times the mean squared column norm.
+fn held_out_r2(x: &DMatrix<f64>, y: &DVector<f64>, train: usize) -> f64 {
+    let (n, d) = x.shape();
+    let xa = DMatrix::from_fn(n, d + 1, |i, j| if j == d { 1.0 } else { x[(i, j)] });
+    let xt = xa.rows(0, train);
+    let ridge = 1e-2 * (0..d).map(|j| xt.column(j).norm_squared()).sum::<f64>() / d as f64;
+    let gram = xt.transpose() * xt + DMatrix::identity(d + 1, d + 1) * ridge;
+    let w = gram
+        .cholesky()
+        .expect("a ridge Gram matrix is positive definite")
+        .solve(&(xt.transpose() * y.rows(0, train)));
+    let pred = &xa * w;
+    let test = train..n;
+    let mean = test.clone().map(|i| y[i]).sum::<f64>() / test.len() as f64;
+    let sse: f64 = test.clone().map(|i| (y[i] - pred[i]).powi(2)).sum();
+    let sst: f64 = test.map(|i| (y[i] - mean).powi(2)).sum();
+    1.0 - sse / sst
+}
+
+fn run() -> Result<(), String> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let dev = Device::flex();
+    let (label, config, policy, rest) = match args.as_slice() {
+        [flag, seed, rest @ ..] if flag == "--untrained" => {
+            let seed: u64 = seed.parse().map_err(|_| format!("--untrained {seed}: not a seed"))?;
+            let config = RunConfig::preset(Preset::Cpu);
+            dev.seed(seed);
+            let p = policy::untrained(&config, &dev).map_err(|e| e.to_string())?;
+            (format!("untrained seed {seed}"), config, p, rest)
+        }
+        [dir, rest @ ..] => {
+            let (c, p) = load_checkpoint(Path::new(dir), &dev).map_err(|e| e.to_string())?;
+            (dir.clone(), c, p, rest)
+        }
+        [] => return Err("usage: encoder_probe CHECKPOINT|--untrained SEED [SCENES]".into()),
+    };
+    let n: usize = match rest.first() {
+        Some(s) => s.parse().ok().filter(|&n| n >= 8).ok_or(format!("{s}: SCENES must be >= 8"))?,
+        None => 1200,
+    };
+    let mut envs = VecEnv::new(config.env(), EVAL_SEED_OFFSET..EVAL_SEED_OFFSET + n as u64);
+    let histories: Vec<VecDeque<_>> = envs
+        .observe()
+        .into_iter()
+        .map(|o| std::iter::repeat_n(o, config.n_obs_steps).collect())
+        .collect();
+    let refs: Vec<&VecDeque<_>> = histories.iter().collect();
+    let (batch, _) = observation_batch(&config, &refs, &dev).map_err(|e| e.to_string())?;
+    let [b, t, c, h, w] = batch.images.dims();
+    let current: Tensor<4> =
+        batch.images.reshape([b, t, c * h * w]).narrow(1, t - 1, 1).reshape([b, c, h, w]);
+    let features = policy.encoder.encode(current).map_err(|e| e.to_string())?;
+    let d = features.dims()[1];
+    let v = features.into_data().try_to_vec::<f32>().map_err(|e| format!("{e:?}"))?;
+    let x = DMatrix::from_fn(n, d, |i, j| v[i * d + j] as f64);
+    let cubes = envs.envs[0].world.cubes.len();
+    let mut line = format!("{label} ({} features, {n} scenes): held-out R^2", d);
+    for k in 0..cubes {
+        let offsets: Vec<Vector2<f64>> = envs
+            .envs
+            .iter()
+            .map(|e| {
+                let g = &e.world.gripper;
+                let o = e.world.cubes[k].pos.xy() - g.pos.xy();
+                let (cy, sy) = (g.yaw.cos(), g.yaw.sin());
+                Vector2::new(cy * o.x + sy * o.y, -sy * o.x + cy * o.y)
+            })
+            .collect();
+        let r2: Vec<f64> = (0..2)
+            .map(|a| held_out_r2(&x, &DVector::from_fn(n, |i, _| offsets[i][a]), n * 3 / 4))
+            .collect();
+        line += &format!("; cube {k} x {:.2} y {:.2}", r2[0], r2[1]);
+    }
+    println!("{line}");
+    Ok(())
+}
+
+fn main() {
+    if let Err(e) = run() {
+        eprintln!("error: {e}");
+        std::process::exit(1);
+    }
+}

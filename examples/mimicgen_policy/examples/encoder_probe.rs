@@ -39,10 +39,14 @@ fn held_out_r2(x: &DMatrix<f64>, y: &DVector<f64>, train: usize) -> f64 {
     1.0 - sse / sst
 }
 
+const USAGE: &str = "usage: encoder_probe CHECKPOINT|--untrained SEED [SCENES]";
+
 fn run() -> Result<(), String> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let dev = Device::flex();
     let (label, config, policy, rest) = match args.as_slice() {
+        [] => return Err(USAGE.into()),
+        [flag] if flag == "--untrained" => return Err(USAGE.into()),
         [flag, seed, rest @ ..] if flag == "--untrained" => {
             let seed: u64 = seed.parse().map_err(|_| format!("--untrained {seed}: not a seed"))?;
             let config = RunConfig::preset(Preset::Cpu);
@@ -54,7 +58,6 @@ fn run() -> Result<(), String> {
             let (c, p) = load_checkpoint(Path::new(dir), &dev).map_err(|e| e.to_string())?;
             (dir.clone(), c, p, rest)
         }
-        [] => return Err("usage: encoder_probe CHECKPOINT|--untrained SEED [SCENES]".into()),
     };
     let n: usize = match rest.first() {
         Some(s) => s.parse().ok().filter(|&n| n >= 8).ok_or(format!("{s}: SCENES must be >= 8"))?,

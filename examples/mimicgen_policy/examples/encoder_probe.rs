@@ -7,13 +7,12 @@
 //! frame on the first three quarters and prints R^2 on the last quarter (1: the offset is a
 //! linear function of the features; 0: no better than its mean).
 
-use std::collections::VecDeque;
 use std::path::Path;
 
 use burn::tensor::{Device, Tensor};
 use equi_nn::encoder::ImageEncoder;
 use mimicgen_policy::config::{Preset, RunConfig};
-use mimicgen_policy::eval::{observation_batch, EVAL_SEED_OFFSET};
+use mimicgen_policy::eval::{first_observation_batch, EVAL_SEED_OFFSET};
 use mimicgen_policy::policy;
 use mimicgen_policy::sim::VecEnv;
 use mimicgen_policy::train::load_checkpoint;
@@ -64,13 +63,8 @@ fn run() -> Result<(), String> {
         None => 1200,
     };
     let mut envs = VecEnv::new(config.env(), EVAL_SEED_OFFSET..EVAL_SEED_OFFSET + n as u64);
-    let histories: Vec<VecDeque<_>> = envs
-        .observe()
-        .into_iter()
-        .map(|o| std::iter::repeat_n(o, config.n_obs_steps).collect())
-        .collect();
-    let refs: Vec<&VecDeque<_>> = histories.iter().collect();
-    let (batch, _) = observation_batch(&config, &refs, &dev).map_err(|e| e.to_string())?;
+    let (batch, _) =
+        first_observation_batch(&config, &mut envs, &dev).map_err(|e| e.to_string())?;
     let [b, t, c, h, w] = batch.images.dims();
     let current: Tensor<4> =
         batch.images.reshape([b, t, c * h * w]).narrow(1, t - 1, 1).reshape([b, c, h, w]);

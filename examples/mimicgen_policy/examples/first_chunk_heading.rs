@@ -6,9 +6,7 @@
 //! cube 0 (the one every task picks first) and cube 1. A policy that localises the cube gives a
 //! mean cosine near 1; one that does not, near 0.
 
-use std::collections::VecDeque;
-
-use mimicgen_policy::eval::{observation_batch, EVAL_SEED_OFFSET};
+use mimicgen_policy::eval::{first_observation_batch, EVAL_SEED_OFFSET};
 use mimicgen_policy::sim::VecEnv;
 use mimicgen_policy::train::load_checkpoint;
 use nalgebra::Vector2;
@@ -30,13 +28,8 @@ fn main() {
         }
     };
     let mut envs = VecEnv::new(config.env(), base..base + n as u64);
-    let histories: Vec<VecDeque<_>> = envs
-        .observe()
-        .into_iter()
-        .map(|o| std::iter::repeat_n(o, config.n_obs_steps).collect())
-        .collect();
-    let refs: Vec<&VecDeque<_>> = histories.iter().collect();
-    let (batch, currents) = observation_batch(&config, &refs, &dev).expect("observations");
+    let (batch, currents) =
+        first_observation_batch(&config, &mut envs, &dev).expect("observations");
     let flat = policy.predict_absolute(&batch, &currents).expect("a chunk");
     let per = config.n_action_steps * 10;
     let (mut nearer0, mut cos_sum) = (0, 0.0);

@@ -194,6 +194,22 @@ pub fn evaluate(
     Ok(out)
 }
 
+/// The policy input at the start of `envs`' episodes: each environment's current observation
+/// repeated over the `n_obs_steps` history, as evaluation starts an episode.
+pub fn first_observation_batch(
+    config: &RunConfig,
+    envs: &mut VecEnv,
+    device: &Device,
+) -> Result<(ObservationBatch, Vec<Pose>)> {
+    let histories: Vec<VecDeque<Observation>> = envs
+        .observe()
+        .into_iter()
+        .map(|o| std::iter::repeat_n(o, config.n_obs_steps).collect())
+        .collect();
+    let refs: Vec<&VecDeque<Observation>> = histories.iter().collect();
+    observation_batch(config, &refs, device)
+}
+
 /// Seconds per action chunk at batch 1 (encoder once and every denoising step), the median of
 /// `reps` calls on a real first observation.
 pub fn chunk_latency(
@@ -203,9 +219,7 @@ pub fn chunk_latency(
     device: &Device,
 ) -> Result<f64> {
     let mut envs = VecEnv::new(config.env(), [EVAL_SEED_OFFSET]);
-    let o = envs.observe().remove(0);
-    let h: VecDeque<Observation> = std::iter::repeat_n(o, config.n_obs_steps).collect();
-    let (batch, currents) = observation_batch(config, &[&h], device)?;
+    let (batch, currents) = first_observation_batch(config, &mut envs, device)?;
     let mut times: Vec<f64> = (0..reps.max(1))
         .map(|_| {
             let start = Instant::now();

@@ -2,7 +2,8 @@
 //! and affine pair per field, the statistics shared over the field's channels (so they are
 //! invariant to the channel permutations `rho(g)`).
 
-use burn::module::Module;
+use burn::module::{Module, Param};
+use burn::nn::conv::Conv2d;
 use burn::nn::{BatchNorm, BatchNormConfig};
 use burn::tensor::{Device, Tensor};
 
@@ -50,5 +51,44 @@ impl InnerBatchNorm {
             })
             .collect();
         Ok(GeometricTensor { tensor: Tensor::cat(parts, 1), field_type: x.field_type })
+    }
+
+    /// Folds the running statistics into the convolution that feeds this norm:
+    /// `w'_o = w_o s_f`, `b'_o = (b_o - mean_f) s_f + beta_f` with `s_f = gamma_f / sqrt(var_f + eps)`
+    /// for output channel `o` of field `f`; the result equals `conv` then this norm at inference.
+    pub fn fold_into(&self, conv: Conv2d) -> Conv2d {
+        let per_channel = |field_values: &dyn Fn(&BatchNorm) -> Tensor<1>| {
+            let parts = self
+                .field_type
+                .runs()
+                .iter()
+                .zip(&self.norms)
+                .map(|(run, bn)| {
+                    let size = run.rep.size();
+                    field_values(bn)
+                        .reshape([run.fields, 1])
+                        .repeat_dim(1, size)
+                        .reshape([run.fields * size])
+                })
+                .collect();
+            Tensor::cat(parts, 0)
+        };
+        let scale = per_channel(&|bn| {
+            bn.gamma.val() / bn.running_var.value().add_scalar(bn.epsilon).sqrt()
+        });
+        let mean = per_channel(&|bn| bn.running_mean.value());
+        let beta = per_channel(&|bn| bn.beta.val());
+        let weight = conv.weight.val();
+        let [o, ..] = weight.dims();
+        let bias = match &conv.bias {
+            Some(b) => b.val(),
+            None => Tensor::zeros([o], &weight.device()),
+        };
+        let bias = (bias - mean) * scale.clone() + beta;
+        Conv2d {
+            weight: Param::from_tensor((weight * scale.reshape([o, 1, 1, 1])).detach()),
+            bias: Some(Param::from_tensor(bias.detach())),
+            ..conv
+        }
     }
 }

@@ -193,6 +193,68 @@ fn encoder_is_equivariant_and_its_export_matches() {
     assert!(err < 1e-5, "export differs by {err:.2e}");
 }
 
+/// `max over the exact elements g of |encode(g x) - g encode(x)| / |encode(x)|`.
+fn encoder_equivariance_error(enc: &equi_nn::encoder::EquiResNetEncoder, x: &Tensor<4>) -> f32 {
+    let group = Group::cyclic(8).unwrap();
+    let y = enc.encode(x.clone()).unwrap();
+    let [b, c] = y.dims();
+    let fields = FieldType::regular(group, c / 8);
+    let errors = exact_elements(group).into_iter().map(|g| {
+        let lhs = enc.encode(transform_image(x.clone(), group, g)).unwrap().reshape([b, c, 1, 1]);
+        let rhs = GeometricTensor::new(y.clone().reshape([b, c, 1, 1]), fields.clone())
+            .unwrap()
+            .transform(g)
+            .unwrap()
+            .tensor;
+        rel_err(lhs, rhs)
+    });
+    errors.fold(0.0, f32::max)
+}
+
+/// Fills every trainable parameter with random values; buffers such as batch-norm running
+/// statistics (no gradient) keep theirs.
+struct RandomiseTrainable;
+impl burn::module::ModuleMapper for RandomiseTrainable {
+    fn map_float<const D: usize>(
+        &mut self,
+        param: burn::module::Param<Tensor<D>>,
+    ) -> burn::module::Param<Tensor<D>> {
+        if param.is_require_grad() {
+            param.map(|t| t.random_like(Distribution::Normal(0.0, 0.5)).require_grad())
+        } else {
+            param
+        }
+    }
+}
+
+#[test]
+fn batch_normed_encoder_is_equivariant_and_its_export_folds_the_norms() {
+    let dev = device();
+    let ad = dev.clone().autodiff();
+    let config = EquiResNetEncoderConfig::cpu().with_batch_norm(true);
+    let plain = EquiResNetEncoderConfig::cpu().init(&dev).unwrap().num_params();
+    let enc = config.init(&ad).unwrap().map(&mut RandomiseTrainable);
+    // Per field: gamma, beta and the two running statistics (burn counts those too); the stem's
+    // 4 fields, then 2 norms in each of the 8 blocks.
+    assert_eq!(enc.num_params() - plain, 4 * (4 + 2 * 2 * (4 + 8 + 8 + 16)));
+    // Training: batch statistics, shared over each field's channels.
+    let x = random([3, 3, 76, 76], &ad) * 0.5 + 0.3;
+    let err = encoder_equivariance_error(&enc, &x);
+    assert!(err < 1e-5, "training mode: {err:.2e}");
+    let mean = enc.stem_norm.as_ref().unwrap().norms[0].running_mean.value();
+    assert!(mean.abs().max().into_scalar::<f32>() > 1e-3, "running statistics did not move");
+    // Inference: running statistics, and the export with them folded into the convolutions.
+    let eval = enc.valid();
+    let xe = random([2, 3, 76, 76], &dev);
+    let err = encoder_equivariance_error(&eval, &xe);
+    assert!(err < 1e-5, "inference mode: {err:.2e}");
+    let y = eval.encode(xe.clone()).unwrap();
+    let [b, c] = y.dims();
+    let exported = eval.export().forward(xe);
+    let err = rel_err(exported.reshape([b, c, 1, 1]), y.reshape([b, c, 1, 1]));
+    assert!(err < 1e-5, "export differs by {err:.2e}");
+}
+
 #[test]
 fn paper_encoder_has_1331056_parameters() {
     let enc = EquiResNetEncoderConfig::new().init(&device()).unwrap();

@@ -9,6 +9,10 @@
 //! ResBlock = R2Conv k3 pad 1, ReLU, R2Conv k3 pad 1, + skip (1x1 R2Conv, no bias, when the
 //! widths differ), ReLU.
 //! ```
+//!
+//! With `batch_norm` (not in the paper), an [`InnerBatchNorm`] follows the stem and each k3
+//! convolution, before its ReLU (and before the residual sum); `export()` folds it into the
+//! convolution's weights and bias.
 
 use burn::config::Config;
 use burn::module::Module;
@@ -23,6 +27,7 @@ use super::{FeatureRepresentation, ImageEncoder};
 use crate::error::NnError;
 use crate::field_type::FieldType;
 use crate::geometric_tensor::GeometricTensor;
+use crate::normalization::InnerBatchNorm;
 use crate::pointwise::{Nonlinearity, PointwiseNonlinearity};
 use crate::pooling::PointwiseMaxPool;
 use crate::r2conv::{R2Conv, R2ConvConfig};
@@ -54,6 +59,9 @@ pub struct EquiResNetEncoderConfig {
     /// Regular fields of the output.
     #[config(default = 128)]
     pub out_fields: usize,
+    /// InnerBatchNorm after the stem and every k3 convolution of the blocks (the paper: none).
+    #[config(default = false)]
+    pub batch_norm: bool,
 }
 
 /// One residual block on regular fields.
@@ -65,6 +73,8 @@ pub struct EquiResBlock {
     pub conv2: R2Conv,
     /// 1x1 projection without bias when the widths differ.
     pub skip: Option<R2Conv>,
+    /// Batch norm after `conv1` and after `conv2`, when configured.
+    pub norms: Option<[InnerBatchNorm; 2]>,
     relu_mid: PointwiseNonlinearity,
     relu_out: PointwiseNonlinearity,
 }
@@ -74,6 +84,7 @@ impl EquiResBlock {
         group: Group,
         fields_in: usize,
         fields_out: usize,
+        batch_norm: bool,
         device: &Device,
     ) -> crate::Result<Self> {
         let (ti, to) =
@@ -83,7 +94,16 @@ impl EquiResBlock {
         } else {
             None
         };
+        let norms = if batch_norm {
+            Some([
+                InnerBatchNorm::new(to.clone(), device)?,
+                InnerBatchNorm::new(to.clone(), device)?,
+            ])
+        } else {
+            None
+        };
         Ok(Self {
+            norms,
             conv1: R2ConvConfig::new(ti, to.clone(), 3).with_padding(1).init(device)?,
             conv2: R2ConvConfig::new(to.clone(), to.clone(), 3).with_padding(1).init(device)?,
             skip,
@@ -92,13 +112,18 @@ impl EquiResBlock {
         })
     }
 
-    /// `relu(conv2(relu(conv1(x))) + skip(x))`.
+    /// `relu(bn2(conv2(relu(bn1(conv1(x))))) + skip(x))`, the norms only when configured.
     pub fn forward(&self, x: GeometricTensor) -> crate::Result<GeometricTensor> {
         let shortcut = match &self.skip {
             Some(s) => s.forward(x.clone())?.tensor,
             None => x.tensor.clone(),
         };
-        let h = self.conv2.forward(self.relu_mid.forward(self.conv1.forward(x)?)?)?;
+        let norm = |i: usize, t: GeometricTensor| match &self.norms {
+            Some(n) => n[i].forward(t),
+            None => Ok(t),
+        };
+        let h = norm(0, self.conv1.forward(x)?)?;
+        let h = norm(1, self.conv2.forward(self.relu_mid.forward(h)?)?)?;
         let sum = GeometricTensor { tensor: h.tensor + shortcut, field_type: h.field_type };
         self.relu_out.forward(sum)
     }
@@ -109,6 +134,8 @@ impl EquiResBlock {
 pub struct EquiResNetEncoder {
     /// k5 stem, trivial -> regular.
     pub stem: R2Conv,
+    /// Batch norm after the stem, when configured.
+    pub stem_norm: Option<InnerBatchNorm>,
     /// Residual blocks, stage by stage.
     pub blocks: Vec<EquiResBlock>,
     /// Spatial max pools, one per stage.
@@ -172,7 +199,7 @@ impl EquiResNetEncoderConfig {
         let mut width = self.stem_fields;
         for (&fields, &pool) in self.stage_fields.iter().zip(&self.pools) {
             for _ in 0..self.blocks_per_stage.max(1) {
-                blocks.push(EquiResBlock::new(group, width, fields, device)?);
+                blocks.push(EquiResBlock::new(group, width, fields, self.batch_norm, device)?);
                 width = fields;
             }
             pools.push(PointwiseMaxPool::new(FieldType::regular(group, fields), pool)?);
@@ -183,8 +210,14 @@ impl EquiResNetEncoderConfig {
             3,
         )
         .init(device)?;
+        let stem_norm = if self.batch_norm {
+            Some(InnerBatchNorm::new(stem_out.clone(), device)?)
+        } else {
+            None
+        };
         Ok(EquiResNetEncoder {
             stem,
+            stem_norm,
             blocks,
             pools,
             head,
@@ -217,7 +250,11 @@ impl EquiResNetEncoder {
     pub fn forward_map(&self, images: Tensor<4>) -> crate::Result<GeometricTensor> {
         self.check_input(&images)?;
         let x = GeometricTensor::new(images, self.stem.in_type().clone())?;
-        let mut x = self.stem_relu.forward(self.stem.forward(x)?)?;
+        let mut x = self.stem.forward(x)?;
+        if let Some(n) = &self.stem_norm {
+            x = n.forward(x)?;
+        }
+        x = self.stem_relu.forward(x)?;
         for (i, block) in self.blocks.iter().enumerate() {
             x = block.forward(x)?;
             if (i + 1) % self.blocks_per_stage == 0 {
@@ -227,16 +264,21 @@ impl EquiResNetEncoder {
         self.head.forward(x)
     }
 
-    /// The plain-burn inference form: every filter expanded once into a `Conv2d`.
+    /// The plain-burn inference form: every filter expanded once into a `Conv2d` (batch norms
+    /// folded in with their running statistics).
     pub fn export(&self) -> ExportedEquiResNet {
+        let fold = |conv: &R2Conv, norm: Option<&InnerBatchNorm>| match norm {
+            Some(n) => n.fold_into(conv.export()),
+            None => conv.export(),
+        };
         ExportedEquiResNet {
-            stem: self.stem.export(),
+            stem: fold(&self.stem, self.stem_norm.as_ref()),
             blocks: self
                 .blocks
                 .iter()
                 .map(|b| ExportedBlock {
-                    conv1: b.conv1.export(),
-                    conv2: b.conv2.export(),
+                    conv1: fold(&b.conv1, b.norms.as_ref().map(|n| &n[0])),
+                    conv2: fold(&b.conv2, b.norms.as_ref().map(|n| &n[1])),
                     skip: b.skip.as_ref().map(R2Conv::export),
                 })
                 .collect(),

@@ -40,6 +40,9 @@ pub struct R2ConvConfig {
     pub bias: bool,
     /// Basis sampling parameters (escnn's defaults).
     pub basis: BasisConfig,
+    /// Factor on the generalized He standard deviation of the initial weights (1; 0 starts the
+    /// layer at zero, e.g. the last convolution of a residual branch).
+    pub weight_gain: f64,
 }
 
 impl R2ConvConfig {
@@ -54,6 +57,7 @@ impl R2ConvConfig {
             dilation: 1,
             bias: true,
             basis: BasisConfig::default(),
+            weight_gain: 1.0,
         }
     }
 
@@ -82,6 +86,12 @@ impl R2ConvConfig {
         self
     }
 
+    /// With a factor on the initial weights' standard deviation.
+    pub fn with_weight_gain(mut self, gain: f64) -> Self {
+        self.weight_gain = gain;
+        self
+    }
+
     /// With basis sampling parameters.
     pub fn with_basis(mut self, basis: BasisConfig) -> Self {
         self.basis = basis;
@@ -92,7 +102,8 @@ impl R2ConvConfig {
         format!("R2Conv({} -> {}, k{})", self.in_type, self.out_type, self.kernel_size)
     }
 
-    /// Builds the layer: bases (cached in equi-core), generalized He weights, zero bias.
+    /// Builds the layer: bases (cached in equi-core), generalized He weights (times
+    /// `weight_gain`), zero bias.
     pub fn init(&self, device: &Device) -> Result<R2Conv> {
         let name = self.name();
         let bad = |reason: String| NnError::Config { layer: name.clone(), reason };
@@ -158,7 +169,8 @@ impl R2ConvConfig {
         let mut offset = 0;
         for shape in shapes {
             let n = shape[0] * shape[1];
-            let std: Vec<f32> = stds[offset..offset + n].iter().map(|&s| s as f32).collect();
+            let std: Vec<f32> =
+                stds[offset..offset + n].iter().map(|&s| (s * self.weight_gain) as f32).collect();
             offset += n;
             let std = Tensor::<2>::from_data(TensorData::new(std, shape), device);
             let w = Tensor::<2>::random(shape, Distribution::Normal(0.0, 1.0), device) * std;

@@ -256,6 +256,31 @@ fn batch_normed_encoder_is_equivariant_and_its_export_folds_the_norms() {
 }
 
 #[test]
+fn zero_init_residual_blocks_start_as_their_shortcut_and_learn() {
+    let dev = device().autodiff();
+    // cpu(): stem 4 fields, stage 1 of 4 fields (identity shortcuts), max pool 2.
+    let enc = EquiResNetEncoderConfig::cpu().with_zero_init_residual(true).init(&dev).unwrap();
+    let x = random([2, 3, 76, 76], &dev);
+    let maps = enc.stage_maps(x.clone()).unwrap();
+    let pooled = burn::tensor::module::max_pool2d(
+        maps[0].tensor.clone(),
+        burn::tensor::ops::MaxPoolOptions::new([2, 2]),
+    );
+    assert_eq!((maps[1].tensor.clone() - pooled).abs().max().into_scalar::<f32>(), 0.0);
+    let y = enc.encode(x.clone()).unwrap();
+    assert!(y.clone().abs().max().into_scalar::<f32>() > 0.0, "the features are all zero");
+    let err = encoder_equivariance_error(&enc, &x);
+    assert!(err < 1e-5, "{err:.2e}");
+    // The zeroed convolutions still get a gradient (their input is not zero).
+    let grads = y.powf_scalar(2.0).mean().backward();
+    let g = enc.blocks[0].conv2.weights[0].grad(&grads).expect("conv2 has a gradient");
+    assert!(g.abs().max().into_scalar::<f32>() > 0.0);
+    // Same parameter count as the He-initialised encoder.
+    let he = EquiResNetEncoderConfig::cpu().init(&device()).unwrap();
+    assert_eq!(enc.num_params(), he.num_params());
+}
+
+#[test]
 fn paper_encoder_has_1331056_parameters() {
     let enc = EquiResNetEncoderConfig::new().init(&device()).unwrap();
     assert_eq!(enc.num_params(), 1_331_056);

@@ -10,7 +10,9 @@
 //! widths differ), ReLU.
 //! ```
 //!
-//! With `batch_norm` (not in the paper), an [`InnerBatchNorm`] follows the stem and each k3
+//! Two options not in the paper: with `zero_init_residual` every block starts as its shortcut,
+//! so the stem's features reach the head through max pools and 1x1 projections only at
+//! initialisation; with `batch_norm` an [`InnerBatchNorm`] follows the stem and each k3
 //! convolution, before its ReLU (and before the residual sum); `export()` folds it into the
 //! convolution's weights and bias.
 
@@ -62,6 +64,10 @@ pub struct EquiResNetEncoderConfig {
     /// InnerBatchNorm after the stem and every k3 convolution of the blocks (the paper: none).
     #[config(default = false)]
     pub batch_norm: bool,
+    /// Start every block's `conv2` at zero (torchvision's `zero_init_residual`), so that each
+    /// block begins as its shortcut: `relu(skip(x))` (the paper: He init everywhere).
+    #[config(default = false)]
+    pub zero_init_residual: bool,
 }
 
 /// One residual block on regular fields.
@@ -85,6 +91,7 @@ impl EquiResBlock {
         fields_in: usize,
         fields_out: usize,
         batch_norm: bool,
+        zero_init_residual: bool,
         device: &Device,
     ) -> crate::Result<Self> {
         let (ti, to) =
@@ -105,7 +112,10 @@ impl EquiResBlock {
         Ok(Self {
             norms,
             conv1: R2ConvConfig::new(ti, to.clone(), 3).with_padding(1).init(device)?,
-            conv2: R2ConvConfig::new(to.clone(), to.clone(), 3).with_padding(1).init(device)?,
+            conv2: R2ConvConfig::new(to.clone(), to.clone(), 3)
+                .with_padding(1)
+                .with_weight_gain(if zero_init_residual { 0.0 } else { 1.0 })
+                .init(device)?,
             skip,
             relu_mid: PointwiseNonlinearity::new(to.clone(), Nonlinearity::Relu)?,
             relu_out: PointwiseNonlinearity::new(to, Nonlinearity::Relu)?,
@@ -199,7 +209,14 @@ impl EquiResNetEncoderConfig {
         let mut width = self.stem_fields;
         for (&fields, &pool) in self.stage_fields.iter().zip(&self.pools) {
             for _ in 0..self.blocks_per_stage.max(1) {
-                blocks.push(EquiResBlock::new(group, width, fields, self.batch_norm, device)?);
+                blocks.push(EquiResBlock::new(
+                    group,
+                    width,
+                    fields,
+                    self.batch_norm,
+                    self.zero_init_residual,
+                    device,
+                )?);
                 width = fields;
             }
             pools.push(PointwiseMaxPool::new(FieldType::regular(group, fields), pool)?);
@@ -246,8 +263,9 @@ impl EquiResNetEncoder {
         Ok(())
     }
 
-    /// `[B, C, H, W] -> [B, out_fields * N, h, w]` before the final spatial max.
-    pub fn forward_map(&self, images: Tensor<4>) -> crate::Result<GeometricTensor> {
+    /// The feature maps after the stem's ReLU and after each stage's pool, `[B, fields_i * N,
+    /// h_i, w_i]` (a diagnostic of what each depth still represents).
+    pub fn stage_maps(&self, images: Tensor<4>) -> crate::Result<Vec<GeometricTensor>> {
         self.check_input(&images)?;
         let x = GeometricTensor::new(images, self.stem.in_type().clone())?;
         let mut x = self.stem.forward(x)?;
@@ -255,13 +273,21 @@ impl EquiResNetEncoder {
             x = n.forward(x)?;
         }
         x = self.stem_relu.forward(x)?;
+        let mut maps = vec![x.clone()];
         for (i, block) in self.blocks.iter().enumerate() {
             x = block.forward(x)?;
             if (i + 1) % self.blocks_per_stage == 0 {
                 x = self.pools[i / self.blocks_per_stage].forward(x)?;
+                maps.push(x.clone());
             }
         }
-        self.head.forward(x)
+        Ok(maps)
+    }
+
+    /// `[B, C, H, W] -> [B, out_fields * N, h, w]` before the final spatial max.
+    pub fn forward_map(&self, images: Tensor<4>) -> crate::Result<GeometricTensor> {
+        let last = self.stage_maps(images)?.pop().expect("the stem map is always there");
+        self.head.forward(last)
     }
 
     /// The plain-burn inference form: every filter expanded once into a `Conv2d` (batch norms

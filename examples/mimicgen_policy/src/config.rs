@@ -142,8 +142,9 @@ impl PredictionKind {
 #[serde(rename_all = "kebab-case")]
 pub enum Preset {
     /// Sized for a 2-core CPU (one observation step, 40 px renders without random crop, a C8
-    /// encoder of 2-2-4-8-16-32 regular fields, a [64, 128, 256] U-Net predicting the clean
-    /// actions, 3000 steps of batch 16, DDIM-16 at evaluation).
+    /// encoder of 2-2-4-8-16-32 regular fields whose residual blocks start as their shortcuts, a
+    /// [64, 128, 256] U-Net predicting the clean actions, 3000 steps of batch 16, DDIM-16 at
+    /// evaluation).
     ///
     /// Batch 16 rather than 32: more optimizer steps per second (Stack D1, seed 0, the expert
     /// that opened at once after an empty closing: 13/50 successes and 48/50 grasps with 2000
@@ -201,6 +202,10 @@ pub struct RunConfig {
     pub step_embed_dim: usize,
     /// Regular fields of the equivariant encoder: stem, four stages, output.
     pub equi_fields: Vec<usize>,
+    /// Start every residual block of the equivariant encoder as its shortcut (its second
+    /// convolution at zero); older checkpoints, trained without, read as false.
+    #[serde(default)]
+    pub zero_init_residual: bool,
     /// First-stage width of the CNN encoder (64 = ResNet-18).
     pub cnn_width: usize,
     /// DDPM training timesteps.
@@ -256,6 +261,7 @@ impl RunConfig {
                 down_dims: vec![64, 128, 256],
                 step_embed_dim: 64,
                 equi_fields: vec![2, 2, 4, 8, 16, 32],
+                zero_init_residual: true,
                 cnn_width: 16,
                 train_timesteps: 100,
                 batch_size: 16,
@@ -279,6 +285,7 @@ impl RunConfig {
                 down_dims: vec![512, 1024, 2048],
                 step_embed_dim: 128,
                 equi_fields: vec![8, 8, 16, 32, 64, 128],
+                zero_init_residual: false,
                 cnn_width: 64,
                 batch_size: 64,
                 steps: 50_000,
@@ -424,6 +431,7 @@ mod tests {
             (PredictionKind::Sample, PredictionKind::Epsilon)
         );
         assert_eq!(p.equi_fields, [8, 8, 16, 32, 64, 128]);
+        assert_eq!((cpu.zero_init_residual, p.zero_init_residual), (true, false));
     }
 
     #[test]

@@ -160,6 +160,9 @@ struct Options {
     /// What the denoiser predicts.
     #[arg(long, value_enum)]
     prediction: Option<PredictionKind>,
+    /// Start the equivariant encoder's residual blocks as their shortcuts (true|false).
+    #[arg(long, action = clap::ArgAction::Set)]
+    zero_init_residual: Option<bool>,
     /// Sampler at evaluation.
     #[arg(long, value_enum)]
     sampler: Option<SamplerKind>,
@@ -223,6 +226,7 @@ impl Options {
             group_order,
             device,
             prediction,
+            zero_init_residual,
             sampler,
             ddim_steps,
             steps,
@@ -484,6 +488,8 @@ mod tests {
             "10",
             "--prediction",
             "sample",
+            "--zero-init-residual",
+            "false",
             "--steps",
             "20",
             "--batch-size",
@@ -521,6 +527,7 @@ mod tests {
         assert_eq!(c.down_dims, vec![8, 16]);
         assert_eq!((c.horizon, c.n_obs_steps, c.n_action_steps, c.lr), (12, 2, 6, 5e-4));
         assert_eq!(c.prediction, PredictionKind::Sample);
+        assert!(!c.zero_init_residual);
         assert_eq!(c.env().in_hand.fov_deg, 90.0);
     }
 }

@@ -81,6 +81,7 @@ pub fn encoder(config: &RunConfig, device: &Device) -> Result<Encoder> {
                     .with_stage_fields(f[1..5].to_vec())
                     .with_pools(pools_for(config.crop.saturating_sub(4)))
                     .with_out_fields(f[5])
+                    .with_zero_init_residual(config.zero_init_residual)
                     .init(device)
                     .map_err(nn)?,
             )

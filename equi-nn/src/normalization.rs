@@ -7,7 +7,7 @@ use burn::nn::conv::Conv2d;
 use burn::nn::{BatchNorm, BatchNormConfig};
 use burn::tensor::{Device, Tensor};
 
-use crate::error::Result;
+use crate::error::{NnError, Result};
 use crate::field_type::FieldType;
 use crate::geometric_tensor::GeometricTensor;
 
@@ -56,7 +56,19 @@ impl InnerBatchNorm {
     /// Folds the running statistics into the convolution that feeds this norm:
     /// `w'_o = w_o s_f`, `b'_o = (b_o - mean_f) s_f + beta_f` with `s_f = gamma_f / sqrt(var_f + eps)`
     /// for output channel `o` of field `f`; the result equals `conv` then this norm at inference.
-    pub fn fold_into(&self, conv: Conv2d) -> Conv2d {
+    /// Errors when `conv`'s output channels are not this norm's field type.
+    pub fn fold_into(&self, conv: Conv2d) -> Result<Conv2d> {
+        let [o, ..] = conv.weight.dims();
+        if o != self.field_type.size() {
+            return Err(NnError::Shape {
+                layer: "InnerBatchNorm::fold_into".into(),
+                reason: format!(
+                    "the convolution has {o} output channels, the norm's field type {} has {}",
+                    self.field_type,
+                    self.field_type.size()
+                ),
+            });
+        }
         let per_channel = |field_values: &dyn Fn(&BatchNorm) -> Tensor<1>| {
             let parts = self
                 .field_type
@@ -79,16 +91,15 @@ impl InnerBatchNorm {
         let mean = per_channel(&|bn| bn.running_mean.value());
         let beta = per_channel(&|bn| bn.beta.val());
         let weight = conv.weight.val();
-        let [o, ..] = weight.dims();
         let bias = match &conv.bias {
             Some(b) => b.val(),
             None => Tensor::zeros([o], &weight.device()),
         };
         let bias = (bias - mean) * scale.clone() + beta;
-        Conv2d {
+        Ok(Conv2d {
             weight: Param::from_tensor((weight * scale.reshape([o, 1, 1, 1])).detach()),
             bias: Some(Param::from_tensor(bias.detach())),
             ..conv
-        }
+        })
     }
 }

@@ -253,6 +253,10 @@ fn batch_normed_encoder_is_equivariant_and_its_export_folds_the_norms() {
     let exported = eval.export().forward(xe);
     let err = rel_err(exported.reshape([b, c, 1, 1]), y.reshape([b, c, 1, 1]));
     assert!(err < 1e-5, "export differs by {err:.2e}");
+    // A convolution with other output channels than the norm's fields is refused by name.
+    let norm = eval.stem_norm.as_ref().unwrap();
+    let msg = norm.fold_into(eval.blocks[2].conv1.export()).unwrap_err().to_string();
+    assert!(msg.contains("fold_into") && msg.contains("64 output channels"), "{msg}");
 }
 
 #[test]

@@ -294,7 +294,7 @@ impl EquiResNetEncoder {
     /// folded in with their running statistics).
     pub fn export(&self) -> ExportedEquiResNet {
         let fold = |conv: &R2Conv, norm: Option<&InnerBatchNorm>| match norm {
-            Some(n) => n.fold_into(conv.export()),
+            Some(n) => n.fold_into(conv.export()).expect("a norm follows its own convolution"),
             None => conv.export(),
         };
         ExportedEquiResNet {

@@ -8,7 +8,7 @@ use burn::nn::{BatchNorm, BatchNormConfig};
 use burn::tensor::{Device, Tensor};
 
 use crate::error::{NnError, Result};
-use crate::field_type::FieldType;
+use crate::field_type::{FieldRun, FieldType};
 use crate::geometric_tensor::GeometricTensor;
 
 /// Batch norm per field of a permutation field type.
@@ -34,23 +34,17 @@ impl InnerBatchNorm {
     pub fn forward(&self, x: GeometricTensor) -> Result<GeometricTensor> {
         x.expect_type("InnerBatchNorm", &self.field_type)?;
         let [b, _, h, w] = x.tensor.dims();
-        let parts = self
-            .field_type
-            .runs()
-            .iter()
-            .zip(&self.norms)
-            .map(|(run, bn)| {
-                let size = run.rep.size();
-                let t = x.tensor.clone().narrow(1, run.first_channel, run.fields * size);
-                bn.forward(t.reshape([b, run.fields, size * h * w])).reshape([
-                    b,
-                    run.fields * size,
-                    h,
-                    w,
-                ])
-            })
-            .collect();
-        Ok(GeometricTensor { tensor: Tensor::cat(parts, 1), field_type: x.field_type })
+        let tensor = self.cat_runs(1, |run, bn| {
+            let size = run.rep.size();
+            let t = x.tensor.clone().narrow(1, run.first_channel, run.fields * size);
+            bn.forward(t.reshape([b, run.fields, size * h * w])).reshape([
+                b,
+                run.fields * size,
+                h,
+                w,
+            ])
+        });
+        Ok(GeometricTensor { tensor, field_type: x.field_type })
     }
 
     /// Folds the running statistics into the convolution that feeds this norm:
@@ -69,21 +63,15 @@ impl InnerBatchNorm {
                 ),
             });
         }
+        // A per-field value of every norm, repeated over the field's channels: `[C]`.
         let per_channel = |field_values: &dyn Fn(&BatchNorm) -> Tensor<1>| {
-            let parts = self
-                .field_type
-                .runs()
-                .iter()
-                .zip(&self.norms)
-                .map(|(run, bn)| {
-                    let size = run.rep.size();
-                    field_values(bn)
-                        .reshape([run.fields, 1])
-                        .repeat_dim(1, size)
-                        .reshape([run.fields * size])
-                })
-                .collect();
-            Tensor::cat(parts, 0)
+            self.cat_runs(0, |run, bn| {
+                let size = run.rep.size();
+                field_values(bn)
+                    .reshape([run.fields, 1])
+                    .repeat_dim(1, size)
+                    .reshape([run.fields * size])
+            })
         };
         let scale = per_channel(&|bn| {
             bn.gamma.val() / bn.running_var.value().add_scalar(bn.epsilon).sqrt()
@@ -101,5 +89,16 @@ impl InnerBatchNorm {
             bias: Some(Param::from_tensor(bias.detach())),
             ..conv
         })
+    }
+
+    /// `f` on every run of equal fields with its norm, concatenated along `dim` in channel order.
+    fn cat_runs<const D: usize>(
+        &self,
+        dim: usize,
+        f: impl Fn(&FieldRun, &BatchNorm) -> Tensor<D>,
+    ) -> Tensor<D> {
+        let parts =
+            self.field_type.runs().iter().zip(&self.norms).map(|(r, bn)| f(r, bn)).collect();
+        Tensor::cat(parts, dim)
     }
 }

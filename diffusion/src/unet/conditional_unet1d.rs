@@ -208,8 +208,9 @@ impl ConditionalUnet1d {
     }
 
     /// `sample: [B, T, input_dim]`, one timestep per batch element, `global_cond: [B, G]` ->
-    /// the prediction `[B, T, input_dim]`. T must be divisible by 2^(levels - 1). For many
-    /// denoising steps of one chunk, [`Self::prepare`] does the same work once.
+    /// the prediction `[B, T, input_dim]`. T must be divisible by 2^(levels - 1). The
+    /// convolutions run as matrix products ([`UnetConvs`]), differentiable in the weights; for
+    /// many denoising steps of one chunk, [`Self::prepare`] lays them out once.
     pub fn forward(
         &self,
         sample: Tensor<3>,
@@ -219,7 +220,7 @@ impl ConditionalUnet1d {
         self.check_sample(sample.dims(), timesteps.len())?;
         let cond = self.condition(timesteps, global_cond, &sample.device())?;
         let films: Vec<Tensor<2>> = self.blocks().iter().map(|r| r.film(cond.clone())).collect();
-        Ok(self.forward_with(None, sample, &films))
+        Ok(self.forward_with(Some(&UnetConvs::of(self)?), sample, &films))
     }
 
     /// Every residual block in forward order (down levels, mid, up levels).

@@ -10,7 +10,10 @@
 //! burn's own conv re-lays-out the weight on every call; at batch 1 a U-Net step is bound by
 //! reading weights, so sampling keeps `W'` and reuses it for every denoising step. On a CPU
 //! device (flex, ndarray) a product with at most [`MAX_SKINNY_N`] columns reads a host copy of
-//! `W'` once per call ([`skinny_matmul`]); wider products and other devices use burn's matmul.
+//! `W'` once per call ([`skinny_matmul`]); wider products, other devices and weights that track
+//! gradients use burn's matmul. In training the product is differentiable: its backward is two
+//! matrix products and the slices' scatter, where burn's conv1d backward runs a transposed
+//! convolution (the U-Net's forward + backward at batch 16 on flex: 0.15 s -> 0.07-0.11 s).
 
 use std::sync::{Arc, OnceLock};
 
@@ -60,7 +63,8 @@ impl Weight {
         #[allow(deprecated)] // ndarray is deprecated in favour of flex, and still a CPU device
         let on_cpu = device == Device::flex() || device == Device::ndarray();
         let rows = weight.dims()[0];
-        if on_cpu {
+        // A weight that tracks gradients stays a tensor, so the product stays differentiable.
+        if on_cpu && !weight.is_tracked() {
             let values = weight.clone().into_data();
             if values.as_slice::<f32>().is_ok() {
                 let values = Arc::new(values);
@@ -267,6 +271,49 @@ mod tests {
             let e = max_diff(conv.forward(x.clone()), m.forward(x));
             assert!(e < 1e-5, "transposed {cin}->{cout} k{k} s{stride} p{pad} T{t}: {e}");
         }
+    }
+
+    /// Gradients of `sum(y * r)` through burn's module and through the product agree.
+    #[test]
+    fn trainable_products_give_burn_convs_gradients() {
+        let d = Device::flex().autodiff();
+        let grads_of = |y: Tensor<3>, r: &Tensor<3>, x: &Tensor<3>, w: &Tensor<3>| {
+            let g = (y * r.clone()).sum().backward();
+            (x.grad(&g).unwrap(), w.grad(&g).unwrap())
+        };
+        let close = |a: Tensor<3>, b: Tensor<3>, what: &str| {
+            let scale = b.clone().abs().max().into_scalar::<f32>();
+            let e = max_diff(a, b) / scale;
+            assert!(e < 1e-5, "{what}: relative error {e}");
+        };
+        for (cin, cout, k, stride, pad, t) in [(6, 8, 5, 1, 2, 16), (8, 8, 3, 2, 1, 16)] {
+            let conv = Conv1dConfig::new(cin, cout, k)
+                .with_stride(stride)
+                .with_padding(PaddingConfig1d::Explicit(pad, pad))
+                .init(&d);
+            let m = MatmulConv1d::from_conv1d(&conv).unwrap();
+            assert!(
+                matches!(m.weight, Weight::Device(_)),
+                "a weight with gradients stays a tensor"
+            );
+            let x =
+                Tensor::<3>::random([5, cin, t], Distribution::Normal(0.0, 1.0), &d).require_grad();
+            let (y, y_m) = (conv.forward(x.clone()), m.forward(x.clone()));
+            let r = Tensor::<3>::random(y.dims(), Distribution::Normal(0.0, 1.0), &d);
+            let (gx, gw) = grads_of(y, &r, &x, &conv.weight.val());
+            let (gx_m, gw_m) = grads_of(y_m, &r, &x, &conv.weight.val());
+            close(gx_m, gx, &format!("conv {cin}->{cout} k{k} s{stride}: input gradient"));
+            close(gw_m, gw, &format!("conv {cin}->{cout} k{k} s{stride}: weight gradient"));
+        }
+        let conv = ConvTranspose1dConfig::new([8, 4], 4).with_stride(2).with_padding(1).init(&d);
+        let m = MatmulConv1d::from_conv_transpose1d(&conv).unwrap();
+        let x = Tensor::<3>::random([3, 8, 8], Distribution::Normal(0.0, 1.0), &d).require_grad();
+        let (y, y_m) = (conv.forward(x.clone()), m.forward(x.clone()));
+        let r = Tensor::<3>::random(y.dims(), Distribution::Normal(0.0, 1.0), &d);
+        let (gx, gw) = grads_of(y, &r, &x, &conv.weight.val());
+        let (gx_m, gw_m) = grads_of(y_m, &r, &x, &conv.weight.val());
+        close(gx_m, gx, "transposed conv: input gradient");
+        close(gw_m, gw, "transposed conv: weight gradient");
     }
 
     #[test]

@@ -344,9 +344,9 @@ impl RunConfig {
         if ![1, 2, 4, 8, 16].contains(&self.group_order) {
             return bad(format!("group order {} is not one of 1, 2, 4, 8, 16", self.group_order));
         }
-        if self.equi_fields.len() != 6 {
+        if self.equi_fields.len() != 6 || self.equi_fields.contains(&0) {
             return bad(format!(
-                "equi fields {:?}: give 6 values (stem, 4 stages, out)",
+                "equi fields {:?}: give 6 values >= 1 (stem, 4 stages, out)",
                 self.equi_fields
             ));
         }
@@ -442,6 +442,12 @@ mod tests {
         let mut c = RunConfig::preset(Preset::Cpu);
         c.group_order = 3;
         assert!(c.validate().unwrap_err().to_string().contains("group order 3"));
+        for fields in [vec![2, 2, 4, 8, 16], vec![2, 0, 4, 8, 16, 32]] {
+            let mut c = RunConfig::preset(Preset::Cpu);
+            c.equi_fields = fields.clone();
+            let e = c.validate().unwrap_err().to_string();
+            assert!(e.contains(&format!("equi fields {fields:?}")), "{e}");
+        }
         let mut c = RunConfig::preset(Preset::Cpu);
         c.pretrained = Some("/no/weights.pth".into());
         assert!(c.validate().unwrap_err().to_string().contains("needs --encoder pretrain"));

@@ -184,6 +184,9 @@ struct Options {
     /// U-Net widths, e.g. 64,128,256.
     #[arg(long, value_delimiter = ',')]
     down_dims: Option<Vec<usize>>,
+    /// Regular fields of the equivariant encoder: stem, four stages, output, e.g. 2,2,4,8,16,32.
+    #[arg(long, value_delimiter = ',')]
+    equi_fields: Option<Vec<usize>>,
     /// Predicted steps per chunk.
     #[arg(long)]
     horizon: Option<usize>,
@@ -234,6 +237,7 @@ impl Options {
             eval_episodes,
             eval_every,
             down_dims,
+            equi_fields,
             horizon,
             n_obs_steps,
             n_action_steps,
@@ -500,6 +504,8 @@ mod tests {
             "10",
             "--down-dims",
             "8,16",
+            "--equi-fields",
+            "1,2,2,3,3,4",
             "--horizon",
             "12",
             "--n-obs-steps",
@@ -525,6 +531,7 @@ mod tests {
         );
         assert_eq!((c.steps, c.batch_size, c.eval_episodes, c.eval_every), (20, 4, 5, 10));
         assert_eq!(c.down_dims, vec![8, 16]);
+        assert_eq!(c.equi_fields, vec![1, 2, 2, 3, 3, 4]);
         assert_eq!((c.horizon, c.n_obs_steps, c.n_action_steps, c.lr), (12, 2, 6, 5e-4));
         assert_eq!(c.prediction, PredictionKind::Sample);
         assert!(!c.zero_init_residual);

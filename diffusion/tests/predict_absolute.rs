@@ -13,6 +13,9 @@ use common::Blind;
 #[test]
 fn relative_chunks_decode_at_the_current_pose() {
     let d = Device::flex();
+    // The sampled chunk is decoded as poses; a fixed noise draw keeps its 6-D rotations away
+    // from the rare degenerate pair that an unseeded draw could give.
+    d.seed(11);
     let identity = [NormalizerMode::Identity; 10];
     let actions = LinearNormalizer::fit(&[0.0; 10], 10, &identity, &d).unwrap();
     let proprio = LinearNormalizer::fit(&[0.0, 0.0], 1, &[NormalizerMode::Range], &d).unwrap();

@@ -27,6 +27,9 @@ fn main() {
             std::process::exit(1);
         }
     };
+    // The sampler's noise is drawn from the device: seeded like an evaluation, so a rerun
+    // gives the same chunks.
+    dev.seed(base);
     let mut envs = VecEnv::new(config.env(), base..base + n as u64);
     let (batch, currents) =
         first_observation_batch(&config, &mut envs, &dev).expect("observations");

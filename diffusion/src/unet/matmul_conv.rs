@@ -10,10 +10,11 @@
 //! burn's own conv re-lays-out the weight on every call; at batch 1 a U-Net step is bound by
 //! reading weights, so sampling keeps `W'` and reuses it for every denoising step. On a CPU
 //! device (flex, ndarray) a product with at most [`MAX_SKINNY_N`] columns reads a host copy of
-//! `W'` once per call ([`skinny_matmul`]); wider products, other devices and weights that track
-//! gradients use burn's matmul. In training the product is differentiable: its backward is two
-//! matrix products and the slices' scatter, where burn's conv1d backward runs a transposed
-//! convolution (the U-Net's forward + backward at batch 16 on flex: 0.15 s -> 0.07-0.11 s).
+//! `W'` once per call ([`skinny_matmul`]); wider products, other devices, and weights or inputs
+//! that track gradients use burn's matmul. In training the product is differentiable: its
+//! backward is two matrix products and the slices' scatter, where burn's conv1d backward runs a
+//! transposed convolution (the CPU preset's U-Net, forward + backward at batch 16 on flex:
+//! 0.10-0.12 s -> 0.07-0.08 s).
 
 use std::sync::{Arc, OnceLock};
 
@@ -198,7 +199,8 @@ impl MatmulConv1d {
     fn product(&self, cols: Tensor<2>) -> Tensor<2> {
         let [kc, n] = cols.dims();
         let w = match &self.weight {
-            Weight::Host { values, .. } if n <= MAX_SKINNY_N => {
+            // The host product cuts the graph, so an input that tracks gradients goes to burn's.
+            Weight::Host { values, .. } if n <= MAX_SKINNY_N && !cols.is_tracked() => {
                 values.as_slice::<f32>().expect("checked to be f32 when built")
             }
             _ => return self.weight.tensor().matmul(cols),
@@ -314,6 +316,21 @@ mod tests {
         let (gx_m, gw_m) = grads_of(y_m, &r, &x, &conv.weight.val());
         close(gx_m, gx, "transposed conv: input gradient");
         close(gw_m, gw, "transposed conv: weight gradient");
+        use burn::module::Module;
+        // A frozen weight goes to the host; an input with gradients at batch 1 (a host-sized
+        // product) still gets its gradient.
+        let conv = Conv1dConfig::new(6, 8, 5)
+            .with_padding(PaddingConfig1d::Explicit(2, 2))
+            .init(&d)
+            .no_grad();
+        let m = MatmulConv1d::from_conv1d(&conv).unwrap();
+        assert!(matches!(m.weight, Weight::Host { .. }), "a frozen weight is read to the host");
+        let x = Tensor::<3>::random([1, 6, 16], Distribution::Normal(0.0, 1.0), &d).require_grad();
+        let (y, y_m) = (conv.forward(x.clone()), m.forward(x.clone()));
+        let r = Tensor::<3>::random(y.dims(), Distribution::Normal(0.0, 1.0), &d);
+        let gx = x.grad(&(y * r.clone()).sum().backward()).unwrap();
+        let gx_m = x.grad(&(y_m * r).sum().backward()).expect("the input's gradient");
+        close(gx_m, gx, "frozen conv: input gradient");
     }
 
     #[test]

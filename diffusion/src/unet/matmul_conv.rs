@@ -20,7 +20,7 @@ use std::sync::{Arc, OnceLock};
 
 use burn::nn::conv::{Conv1d, ConvTranspose1d};
 use burn::nn::PaddingConfig1d;
-use burn::tensor::{Device, Tensor, TensorData};
+use burn::tensor::{DType, Device, Tensor, TensorData};
 
 use super::skinny_matmul::{skinny_matmul, MAX_SKINNY_N};
 use crate::error::DiffusionError;
@@ -48,47 +48,30 @@ fn flatten(weight: Tensor<3>) -> Tensor<2> {
     weight.reshape([o, i * k])
 }
 
-/// `W'` where its products read it.
+/// `W'`, with the host copy that [`skinny_matmul`] reads, made on the first product that uses it.
 #[derive(Clone, Debug)]
-enum Weight {
-    /// An `f32` weight of a CPU device, row-major on the host; burn's tensor of it is built on
-    /// the first product too wide for [`skinny_matmul`].
-    Host { values: Arc<TensorData>, rows: usize, device: Device, tensor: OnceLock<Tensor<2>> },
-    /// Any other weight, on its device.
-    Device(Tensor<2>),
+struct Weight {
+    tensor: Tensor<2>,
+    /// `Some` for an `f32` weight of a CPU device that tracks no gradient.
+    host: OnceLock<Option<Arc<TensorData>>>,
 }
 
 impl Weight {
-    fn new(weight: Tensor<2>) -> Self {
-        let device = weight.device();
-        #[allow(deprecated)] // ndarray is deprecated in favour of flex, and still a CPU device
-        let on_cpu = device == Device::flex() || device == Device::ndarray();
-        let rows = weight.dims()[0];
-        // A weight that tracks gradients stays a tensor, so the product stays differentiable.
-        if on_cpu && !weight.is_tracked() {
-            let values = weight.clone().into_data();
-            if values.as_slice::<f32>().is_ok() {
-                let values = Arc::new(values);
-                return Self::Host { values, rows, device, tensor: OnceLock::new() };
-            }
-        }
-        Self::Device(weight)
+    fn new(tensor: Tensor<2>) -> Self {
+        Self { tensor, host: OnceLock::new() }
     }
 
-    fn rows(&self) -> usize {
-        match self {
-            Self::Host { rows, .. } => *rows,
-            Self::Device(w) => w.dims()[0],
-        }
-    }
-
-    fn tensor(&self) -> Tensor<2> {
-        match self {
-            Self::Host { values, device, tensor, .. } => {
-                tensor.get_or_init(|| Tensor::from_data((**values).clone(), device)).clone()
-            }
-            Self::Device(w) => w.clone(),
-        }
+    /// The row-major host values, where the host product may read them (a weight that tracks
+    /// gradients stays a tensor, so the product stays differentiable).
+    fn host(&self) -> Option<&[f32]> {
+        let data = self.host.get_or_init(|| {
+            let device = self.tensor.device();
+            #[allow(deprecated)] // ndarray is deprecated in favour of flex, and still a CPU device
+            let on_cpu = device == Device::flex() || device == Device::ndarray();
+            let readable = on_cpu && self.tensor.dtype() == DType::F32 && !self.tensor.is_tracked();
+            readable.then(|| Arc::new(self.tensor.clone().into_data()))
+        });
+        data.as_deref().map(|d| d.as_slice::<f32>().expect("an f32 weight"))
     }
 }
 
@@ -188,7 +171,8 @@ impl MatmulConv1d {
         // One 2-D product over every batch element's columns, so `W'` is read once.
         let kc = cols.dims()[1];
         let cols = cols.swap_dims(0, 1).reshape([kc, b * t_out]);
-        let y = self.product(cols).reshape([self.weight.rows(), b, t_out]).swap_dims(0, 1);
+        let y =
+            self.product(cols).reshape([self.weight.tensor.dims()[0], b, t_out]).swap_dims(0, 1);
         match &self.bias {
             Some(bias) => y + bias.clone().reshape([1, bias.dims()[0], 1]),
             None => y,
@@ -198,22 +182,17 @@ impl MatmulConv1d {
     /// `W' @ cols`, `[C_out, C_in k] @ [C_in k, N] -> [C_out, N]`.
     fn product(&self, cols: Tensor<2>) -> Tensor<2> {
         let [kc, n] = cols.dims();
-        let w = match &self.weight {
-            // The host product cuts the graph, so an input that tracks gradients goes to burn's.
-            Weight::Host { values, .. } if n <= MAX_SKINNY_N && !cols.is_tracked() => {
-                values.as_slice::<f32>().expect("checked to be f32 when built")
-            }
-            _ => return self.weight.tensor().matmul(cols),
-        };
-        let device = cols.device();
-        let data = cols.into_data();
-        match data.as_slice::<f32>() {
-            Ok(x) => {
+        // The host product cuts the graph, so an input that tracks gradients goes to burn's.
+        let host = n <= MAX_SKINNY_N && cols.dtype() == DType::F32 && !cols.is_tracked();
+        match self.weight.host().filter(|_| host) {
+            Some(w) => {
+                let device = cols.device();
+                let data = cols.into_data();
+                let x = data.as_slice::<f32>().expect("an f32 input");
                 let o = w.len() / kc;
-                let y = skinny_matmul(w, x, o, kc, n);
-                Tensor::from_data(TensorData::new(y, [o, n]), &device)
+                Tensor::from_data(TensorData::new(skinny_matmul(w, x, o, kc, n), [o, n]), &device)
             }
-            Err(_) => self.weight.tensor().matmul(Tensor::from_data(data, &device)),
+            None => self.weight.tensor.clone().matmul(cols),
         }
     }
 }
@@ -244,7 +223,7 @@ mod tests {
                 .with_padding(PaddingConfig1d::Explicit(pad, pad))
                 .init(&d);
             let m = MatmulConv1d::from_conv1d(&conv).unwrap();
-            assert!(matches!(m.weight, Weight::Host { .. }), "a flex weight is kept on the host");
+            assert!(m.weight.host().is_some(), "a flex weight is read to the host");
             // Batch 1 and 2 take the host product (at most 32 columns), batch 5 burn's matmul.
             for batch in [1, 2, 5] {
                 let x = Tensor::<3>::random([batch, cin, t], Distribution::Normal(0.0, 1.0), &d);
@@ -294,10 +273,7 @@ mod tests {
                 .with_padding(PaddingConfig1d::Explicit(pad, pad))
                 .init(&d);
             let m = MatmulConv1d::from_conv1d(&conv).unwrap();
-            assert!(
-                matches!(m.weight, Weight::Device(_)),
-                "a weight with gradients stays a tensor"
-            );
+            assert!(m.weight.host().is_none(), "a weight with gradients stays a tensor");
             let x =
                 Tensor::<3>::random([5, cin, t], Distribution::Normal(0.0, 1.0), &d).require_grad();
             let (y, y_m) = (conv.forward(x.clone()), m.forward(x.clone()));
@@ -324,7 +300,7 @@ mod tests {
             .init(&d)
             .no_grad();
         let m = MatmulConv1d::from_conv1d(&conv).unwrap();
-        assert!(matches!(m.weight, Weight::Host { .. }), "a frozen weight is read to the host");
+        assert!(m.weight.host().is_some(), "a frozen weight is read to the host");
         let x = Tensor::<3>::random([1, 6, 16], Distribution::Normal(0.0, 1.0), &d).require_grad();
         let (y, y_m) = (conv.forward(x.clone()), m.forward(x.clone()));
         let r = Tensor::<3>::random(y.dims(), Distribution::Normal(0.0, 1.0), &d);

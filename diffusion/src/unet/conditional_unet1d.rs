@@ -220,7 +220,7 @@ impl ConditionalUnet1d {
         self.check_sample(sample.dims(), timesteps.len())?;
         let cond = self.condition(timesteps, global_cond, &sample.device())?;
         let films: Vec<Tensor<2>> = self.blocks().iter().map(|r| r.film(cond.clone())).collect();
-        Ok(self.forward_with(Some(&UnetConvs::of(self)?), sample, &films))
+        Ok(self.forward_with(&UnetConvs::of(self)?, sample, &films))
     }
 
     /// Every residual block in forward order (down levels, mid, up levels).
@@ -253,11 +253,11 @@ impl ConditionalUnet1d {
     }
 
     /// The network on `sample: [B, T, input_dim]` with one FiLM value per residual block (in
-    /// [`Self::blocks`] order, `[B or 1, C or 2C]`), and its convolutions as matrix products
-    /// `convs` when given (burn's conv kernels otherwise).
+    /// [`Self::blocks`] order, `[B or 1, C or 2C]`) and its convolutions as the matrix products
+    /// `convs`.
     pub(crate) fn forward_with(
         &self,
-        convs: Option<&UnetConvs>,
+        convs: &UnetConvs,
         sample: Tensor<3>,
         films: &[Tensor<2>],
     ) -> Tensor<3> {
@@ -265,37 +265,26 @@ impl ConditionalUnet1d {
         let mut next = || film.next().expect("one FiLM value per residual block");
         let mut x = sample.swap_dims(1, 2);
         let mut skips = vec![];
-        for (i, level) in self.down_modules.iter().enumerate() {
-            let c = convs.map(|c| &c.down[i]);
-            x = level.res1.forward_with(c.map(|c| &c.0), x, next());
-            x = level.res2.forward_with(c.map(|c| &c.1), x, next());
+        for (level, c) in self.down_modules.iter().zip(&convs.down) {
+            x = level.res1.forward_with(Some(&c.0), x, next());
+            x = level.res2.forward_with(Some(&c.1), x, next());
             skips.push(x.clone());
-            x = match (c.and_then(|c| c.2.as_ref()), &level.downsample) {
-                (Some(m), _) => m.forward(x),
-                (None, Some(d)) => d.forward(x),
-                (None, None) => x,
-            };
+            if let Some(m) = &c.2 {
+                x = m.forward(x);
+            }
         }
-        for (i, m) in self.mid_modules.iter().enumerate() {
-            x = m.forward_with(convs.map(|c| &c.mid[i]), x, next());
+        for (m, c) in self.mid_modules.iter().zip(&convs.mid) {
+            x = m.forward_with(Some(c), x, next());
         }
-        for (i, level) in self.up_modules.iter().enumerate() {
-            let c = convs.map(|c| &c.up[i]);
+        for (level, c) in self.up_modules.iter().zip(&convs.up) {
             let skip = skips.pop().expect("one skip per level");
             x = Tensor::cat(vec![x, skip], 1);
-            x = level.res1.forward_with(c.map(|c| &c.0), x, next());
-            x = level.res2.forward_with(c.map(|c| &c.1), x, next());
-            x = match c {
-                Some(c) => c.2.forward(x),
-                None => level.upsample.forward(x),
-            };
+            x = level.res1.forward_with(Some(&c.0), x, next());
+            x = level.res2.forward_with(Some(&c.1), x, next());
+            x = c.2.forward(x);
         }
-        let x = self.final_block.forward_with(convs.map(|c| &c.final_block), x);
-        match convs {
-            Some(c) => c.final_conv.forward(x),
-            None => self.final_conv.forward(x),
-        }
-        .swap_dims(1, 2)
+        let x = self.final_block.forward_with(Some(&convs.final_block), x);
+        convs.final_conv.forward(x).swap_dims(1, 2)
     }
 
     /// Loads a Diffusion Policy `ConditionalUnet1D` state_dict saved as safetensors, with its

@@ -107,6 +107,6 @@ impl PreparedUnet1d<'_> {
             .zip(&self.step_film)
             .map(|(g, s)| g.clone() + s.clone().narrow(0, i, 1))
             .collect();
-        Ok(self.unet.forward_with(Some(&self.convs), sample, &films))
+        Ok(self.unet.forward_with(&self.convs, sample, &films))
     }
 }

@@ -9,6 +9,9 @@
 //! - [`FrameAveraging`]: C_N-equivariance (or invariance) for any image encoder.
 #![warn(missing_docs)]
 
+// The backend extension names ndarray, which burn 0.22 deprecates in favour of flex.
+#[allow(deprecated)]
+pub mod conv2d;
 pub mod encoder;
 pub mod error;
 pub mod field_type;

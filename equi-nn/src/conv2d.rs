@@ -1,0 +1,284 @@
+//! `conv2d` with a training backward built from matrix products and forward convolutions.
+//!
+//! burn 0.22 differentiates `conv2d` with a transposed convolution for the input gradient and a
+//! convolution with batch and channels swapped for the weight gradient; on the CPU backends
+//! both run several times slower than the forward. Here, on flex and ndarray, for
+//! `y = x * w` (`x: [B, C_in, H, W]`, `w: [C_out, C_in, k_h, k_w]`):
+//! - input gradient (stride 1, dilation 1, one group): `dx = dy * flip(w)^T`, a forward
+//!   convolution with padding `k - 1 - p` and the filter flipped in space, its channels swapped;
+//! - weight gradient (one group): `dw = sum_b dy_b [C_out, H'W'] x cols_b^T [H'W', C_in k_h k_w]`,
+//!   one batched matrix product over im2col patches, built for a few images at a time.
+//!
+//! Other cases, and the wgpu backend, keep burn's own backward. The forward is burn's `conv2d`.
+
+use burn::backend::autodiff::checkpoint::base::Checkpointer;
+use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
+use burn::backend::autodiff::grads::Gradients;
+use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::autodiff::NodeId;
+use burn::backend::tensor::FloatTensor;
+use burn::backend::{
+    backend_extension, Autodiff, Backend, Dispatch, Flex, NdArray, TensorMetadata,
+};
+use burn::tensor::ops::ConvOptions;
+use burn::tensor::{Device, Shape, Slice, Tensor};
+
+/// Floats one im2col chunk may hold (16 MiB): the weight gradient builds patches for as many
+/// images at a time as fit, at least one.
+const COLS_BUDGET: usize = 4 << 20;
+
+/// The convolution as a backend operation whose autodiff backward is [`input_grad`] and
+/// [`weight_grad`].
+#[backend_extension(Flex, NdArray, Autodiff)]
+pub trait Conv2dBackward: Backend {
+    /// `[B, C_in, H, W] * [C_out, C_in, k_h, k_w] -> [B, C_out, H', W']`, no bias.
+    fn conv2d_products_backward(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        options: ConvOptions<2>,
+    ) -> FloatTensor<Self> {
+        Self::conv2d(x, weight, None, options)
+    }
+}
+
+impl Conv2dBackward for Flex {}
+impl Conv2dBackward for NdArray {}
+
+#[derive(Debug)]
+struct Conv2dProducts;
+
+impl<B: Backend> Backward<B, 2> for Conv2dProducts {
+    type State = (NodeId, NodeId, ConvOptions<2>);
+
+    fn backward(
+        self,
+        ops: Ops<Self::State, 2>,
+        grads: &mut Gradients,
+        checkpointer: &mut Checkpointer,
+    ) {
+        let [node_x, node_weight] = ops.parents;
+        let grad = grads.consume::<B>(&ops.node);
+        let (x_state, weight_state, options) = ops.state;
+        let x: FloatTensor<B> = checkpointer.retrieve_node_output(x_state);
+        let weight: FloatTensor<B> = checkpointer.retrieve_node_output(weight_state);
+        if let Some(node) = node_x {
+            let dx = input_grad::<B>(x.clone(), weight.clone(), grad.clone(), options.clone());
+            grads.register::<B>(node.id, dx);
+        }
+        if let Some(node) = node_weight {
+            grads.register::<B>(node.id, weight_grad::<B>(x, weight, grad, options));
+        }
+    }
+}
+
+impl<B: Backend, C: CheckpointStrategy> Conv2dBackward for Autodiff<B, C> {
+    fn conv2d_products_backward(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        options: ConvOptions<2>,
+    ) -> FloatTensor<Self> {
+        match Conv2dProducts.prepare::<C>([x.node(), weight.node()]).compute_bound().stateful() {
+            OpsKind::Tracked(mut prep) => {
+                let x_state = prep.checkpoint(&x);
+                let weight_state = prep.checkpoint(&weight);
+                let y =
+                    B::conv2d(x.into_primitive(), weight.into_primitive(), None, options.clone());
+                prep.finish((x_state, weight_state, options), y)
+            }
+            OpsKind::UnTracked(prep) => {
+                prep.finish(B::conv2d(x.into_primitive(), weight.into_primitive(), None, options))
+            }
+        }
+    }
+}
+
+/// `dx = dy * flip(w)^T` with padding `k - 1 - p` where that is burn's stride-1 convolution;
+/// burn's transposed convolution otherwise.
+fn input_grad<B: Backend>(
+    x: FloatTensor<B>,
+    weight: FloatTensor<B>,
+    grad: FloatTensor<B>,
+    options: ConvOptions<2>,
+) -> FloatTensor<B> {
+    let [_, _, kh, kw] = weight.shape().dims();
+    let k = [kh, kw];
+    let plain = options.stride == [1, 1] && options.dilation == [1, 1] && options.groups == 1;
+    let fits = (0..2).all(|i| {
+        let (begin, end) = options.padding[i];
+        begin < k[i] && end < k[i]
+    });
+    if !(plain && fits) {
+        return B::conv2d_x_backward(x, weight, grad, options);
+    }
+    let flipped = B::float_flip(B::float_swap_dims(weight, 0, 1), &[2, 3]);
+    // A padding of (p_begin, p_end) in the forward is (k-1-p_begin, k-1-p_end) here.
+    let back = ConvOptions {
+        stride: [1, 1],
+        padding: [0, 1].map(|i| (k[i] - 1 - options.padding[i].0, k[i] - 1 - options.padding[i].1)),
+        dilation: [1, 1],
+        groups: 1,
+    };
+    B::conv2d(grad, flipped, None, back)
+}
+
+/// `dw[o, c, i, j] = sum_{b, y, x} dy[b, o, y, x] x_pad[b, c, s y + d i, s x + d j]` as one batched
+/// matrix product per chunk of images; burn's backward for grouped convolutions.
+fn weight_grad<B: Backend>(
+    x: FloatTensor<B>,
+    weight: FloatTensor<B>,
+    grad: FloatTensor<B>,
+    options: ConvOptions<2>,
+) -> FloatTensor<B> {
+    if options.groups != 1 {
+        return B::conv2d_weight_backward(x, weight, grad, options);
+    }
+    let [c_out, c_in, kh, kw] = weight.shape().dims();
+    let batch = x.shape().dims::<4>()[0];
+    let [_, _, ho, wo] = grad.shape().dims();
+    let padding = options.padding;
+    let x = if padding.iter().any(|&(a, b)| a + b > 0) {
+        let pads = [(0, 0), (0, 0), padding[0], padding[1]];
+        B::float_pad(x, &pads, burn::tensor::ops::PadMode::Constant(0.0))
+    } else {
+        x
+    };
+    let [s, d] = [options.stride, options.dilation];
+    // Channels first, so that a chunk's patches and gradient are [C, n H'W'] matrices.
+    let x = B::float_permute(x, &[1, 0, 2, 3]);
+    let grad = B::float_permute(grad, &[1, 0, 2, 3]);
+    let cols_per_image = c_in * kh * kw * ho * wo;
+    let chunk = (COLS_BUDGET / cols_per_image.max(1)).clamp(1, batch);
+    let mut total: Option<FloatTensor<B>> = None;
+    for start in (0..batch).step_by(chunk) {
+        let n = chunk.min(batch - start);
+        let images = Slice::from(start..start + n);
+        let mut patches = Vec::with_capacity(kh * kw);
+        for i in 0..kh {
+            for j in 0..kw {
+                let row = Slice::new(
+                    (d[0] * i) as isize,
+                    Some((d[0] * i + s[0] * (ho - 1) + 1) as isize),
+                    s[0] as isize,
+                );
+                let col = Slice::new(
+                    (d[1] * j) as isize,
+                    Some((d[1] * j + s[1] * (wo - 1) + 1) as isize),
+                    s[1] as isize,
+                );
+                let patch = B::float_slice(x.clone(), &[Slice::from(..), images, row, col]);
+                patches.push(B::float_reshape(patch, Shape::new([c_in, 1, n * ho * wo])));
+            }
+        }
+        // [C_in, k_h k_w, n H'W'] -> [C_in k_h k_w, n H'W']: the row order of the filter.
+        let cols =
+            B::float_reshape(B::float_cat(patches, 1), Shape::new([c_in * kh * kw, n * ho * wo]));
+        let dy = B::float_slice(
+            grad.clone(),
+            &[Slice::from(..), images, Slice::from(..), Slice::from(..)],
+        );
+        let dy = B::float_reshape(dy, Shape::new([c_out, n * ho * wo]));
+        let part = B::float_matmul(dy, B::float_swap_dims(cols, 0, 1));
+        total = Some(match total {
+            Some(t) => B::float_add(t, part),
+            None => part,
+        });
+    }
+    let total = total.expect("a convolution's batch is not empty");
+    B::float_reshape(total, Shape::new([c_out, c_in, kh, kw]))
+}
+
+/// burn's `conv2d` (`[B, C_in, H, W] -> [B, C_out, H', W']`, bias `[C_out]`), differentiated
+/// with [`input_grad`] and [`weight_grad`] on flex and ndarray.
+pub fn conv2d(
+    x: Tensor<4>,
+    weight: Tensor<4>,
+    bias: Option<Tensor<1>>,
+    options: ConvOptions<2>,
+) -> Tensor<4> {
+    let device = x.device();
+    let on_cpu = device == Device::flex() || device == Device::ndarray();
+    if !on_cpu {
+        return burn::tensor::module::conv2d(x, weight, bias, options);
+    }
+    let c_out = weight.dims()[0];
+    let y = <Dispatch as Conv2dBackward>::conv2d_products_backward(
+        x.into_dispatch(),
+        weight.into_dispatch(),
+        options,
+    );
+    let y = Tensor::<4>::from_dispatch(y);
+    match bias {
+        Some(b) => y + b.reshape([1, c_out, 1, 1]),
+        None => y,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::Distribution;
+
+    /// Output, input gradient, weight gradient and bias gradient of `conv` for a fixed loss.
+    fn run(
+        conv: fn(Tensor<4>, Tensor<4>, Option<Tensor<1>>, ConvOptions<2>) -> Tensor<4>,
+        shapes: ([usize; 4], [usize; 4]),
+        options: ConvOptions<2>,
+        device: &Device,
+    ) -> [Vec<f32>; 4] {
+        device.seed(3);
+        let (xs, ws) = shapes;
+        let x = Tensor::<4>::random(xs, Distribution::Normal(0.0, 1.0), device).require_grad();
+        let w = Tensor::<4>::random(ws, Distribution::Normal(0.0, 0.3), device).require_grad();
+        let b = Tensor::<1>::random([ws[0]], Distribution::Normal(0.0, 1.0), device).require_grad();
+        let y = conv(x.clone(), w.clone(), Some(b.clone()), options);
+        // A loss whose gradient differs per output element.
+        let probe = Tensor::<4>::random(y.dims(), Distribution::Normal(0.0, 1.0), device);
+        let grads = (y.clone() * probe).sum().backward();
+        let vec = |t: Tensor<4>| t.into_data().try_to_vec::<f32>().unwrap();
+        [
+            vec(y),
+            vec(x.grad(&grads).unwrap()),
+            vec(w.grad(&grads).unwrap()),
+            b.grad(&grads).unwrap().into_data().try_to_vec::<f32>().unwrap(),
+        ]
+    }
+
+    fn max_rel(a: &[f32], b: &[f32]) -> f32 {
+        let scale = b.iter().fold(0f32, |m, v| m.max(v.abs())).max(1e-6);
+        a.iter().zip(b).fold(0f32, |m, (p, q)| m.max((p - q).abs())) / scale
+    }
+
+    #[test]
+    fn products_backward_equals_burns_backward() {
+        let cases = [
+            // (input, weight, stride, padding, dilation, groups)
+            ([2, 3, 9, 9], [4, 3, 3, 3], 1, 1, 1, 1),
+            ([3, 2, 10, 8], [5, 2, 5, 5], 1, 2, 1, 1),
+            ([2, 4, 7, 7], [3, 4, 1, 1], 1, 0, 1, 1),
+            ([2, 3, 11, 11], [4, 3, 3, 3], 2, 1, 1, 1),
+            ([1, 2, 12, 12], [2, 2, 3, 3], 1, 2, 2, 1),
+            ([2, 4, 8, 8], [4, 2, 3, 3], 1, 1, 1, 2),
+            ([2, 3, 9, 9], [4, 3, 3, 3], 1, 0, 1, 1),
+            // 16 x 5 x 5 x 100 x 100 = 4M patch values per image: one image per chunk.
+            ([3, 16, 100, 100], [4, 16, 5, 5], 1, 2, 1, 1),
+        ];
+        let devices = [Device::flex().autodiff(), Device::ndarray().autodiff()];
+        for device in devices {
+            for (xs, ws, s, p, d, g) in cases {
+                let options = ConvOptions::new([s; 2], [p; 2], [d; 2], g);
+                let ours = run(conv2d, (xs, ws), options.clone(), &device);
+                let burns = run(burn::tensor::module::conv2d, (xs, ws), options, &device);
+                for (name, (a, b)) in ["output", "input grad", "weight grad", "bias grad"]
+                    .iter()
+                    .zip(ours.iter().zip(&burns))
+                {
+                    let e = max_rel(a, b);
+                    assert!(
+                        e < 1e-5,
+                        "{device:?} x{xs:?} w{ws:?} s{s} p{p} d{d} g{g}: {name} differs by {e:e}"
+                    );
+                }
+            }
+        }
+    }
+}

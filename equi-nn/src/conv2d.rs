@@ -1,15 +1,16 @@
 //! `conv2d` with a training backward built from matrix products and forward convolutions.
 //!
 //! burn 0.22 differentiates `conv2d` with a transposed convolution for the input gradient and a
-//! convolution with batch and channels swapped for the weight gradient; on the CPU backends
-//! both run several times slower than the forward. Here, on flex and ndarray, for
-//! `y = x * w` (`x: [B, C_in, H, W]`, `w: [C_out, C_in, k_h, k_w]`):
+//! convolution with batch and channels swapped (an `[n, 9]`-row im2col per input channel) for the
+//! weight gradient. Here, on flex and ndarray and for layers of at least [`PRODUCTS_FROM`]
+//! multiply-adds, for `y = x * w` (`x: [B, C_in, H, W]`, `w: [C_out, C_in, k_h, k_w]`):
 //! - input gradient (stride 1, dilation 1, one group): `dx = dy * flip(w)^T`, a forward
-//!   convolution with padding `k - 1 - p` and the filter flipped in space, its channels swapped;
-//! - weight gradient (one group): `dw = sum_b dy_b [C_out, H'W'] x cols_b^T [H'W', C_in k_h k_w]`,
-//!   one batched matrix product over im2col patches, built for a few images at a time.
+//!   convolution with padding `k - 1 - p`, the filter flipped in space and its channels swapped;
+//! - weight gradient (one group): `dw = dy [C_out, n H'W'] x cols^T [n H'W', C_in k_h k_w]`, one
+//!   matrix product per chunk of `n` images over their im2col patches.
 //!
-//! Other cases, and the wgpu backend, keep burn's own backward. The forward is burn's `conv2d`.
+//! Smaller layers, other cases and the wgpu backend keep burn's own backward. The forward is
+//! burn's `conv2d` everywhere.
 
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
@@ -20,8 +21,15 @@ use burn::backend::tensor::FloatTensor;
 use burn::backend::{
     backend_extension, Autodiff, Backend, Dispatch, Flex, NdArray, TensorMetadata,
 };
+use burn::nn::conv::Conv2d;
+use burn::nn::PaddingConfig2d;
 use burn::tensor::ops::ConvOptions;
 use burn::tensor::{Device, Shape, Slice, Tensor};
+
+/// Below about 2^30 multiply-adds (the CPU preset's layers at batch 16: 4e7 to 5e7) burn's
+/// backward is as fast or faster: the products' copies cost more than they save there. The
+/// paper's encoder at batch 64 (1.6e9 to 1.2e10 per layer) is 1.2-1.3x faster with them.
+pub const PRODUCTS_FROM: usize = 1 << 30;
 
 /// Floats one im2col chunk may hold (16 MiB): the weight gradient builds patches for as many
 /// images at a time as fit, at least one.
@@ -188,7 +196,8 @@ fn weight_grad<B: Backend>(
 }
 
 /// burn's `conv2d` (`[B, C_in, H, W] -> [B, C_out, H', W']`, bias `[C_out]`), differentiated
-/// with [`input_grad`] and [`weight_grad`] on flex and ndarray.
+/// with [`input_grad`] and [`weight_grad`] on flex and ndarray from [`PRODUCTS_FROM`]
+/// multiply-adds on.
 pub fn conv2d(
     x: Tensor<4>,
     weight: Tensor<4>,
@@ -197,9 +206,30 @@ pub fn conv2d(
 ) -> Tensor<4> {
     let device = x.device();
     let on_cpu = device == Device::flex() || device == Device::ndarray();
-    if !on_cpu {
-        return burn::tensor::module::conv2d(x, weight, bias, options);
+    if on_cpu && multiply_adds(&x.dims(), &weight.dims(), &options) >= PRODUCTS_FROM {
+        products_conv2d(x, weight, bias, options)
+    } else {
+        burn::tensor::module::conv2d(x, weight, bias, options)
     }
+}
+
+/// Multiply-adds of the forward: `B C_out H' W' (C_in / groups) k_h k_w`.
+fn multiply_adds(x: &[usize; 4], weight: &[usize; 4], options: &ConvOptions<2>) -> usize {
+    let out = |i: usize| {
+        let (begin, end) = options.padding[i];
+        let span = options.dilation[i] * (weight[2 + i] - 1) + 1;
+        (x[2 + i] + begin + end).saturating_sub(span) / options.stride[i] + 1
+    };
+    x[0] * weight.iter().product::<usize>() * out(0) * out(1)
+}
+
+/// [`conv2d`] through the extension, whatever its size.
+fn products_conv2d(
+    x: Tensor<4>,
+    weight: Tensor<4>,
+    bias: Option<Tensor<1>>,
+    options: ConvOptions<2>,
+) -> Tensor<4> {
     let c_out = weight.dims()[0];
     let y = <Dispatch as Conv2dBackward>::conv2d_products_backward(
         x.into_dispatch(),
@@ -213,10 +243,40 @@ pub fn conv2d(
     }
 }
 
+/// `conv.forward(x)` through [`conv2d`] for explicit or no padding (the same output, this
+/// module's CPU backward); burn's `forward` for `Same` padding.
+pub fn forward_conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
+    let padding = match conv.padding {
+        PaddingConfig2d::Explicit(top, left, bottom, right) => [(top, bottom), (left, right)],
+        PaddingConfig2d::Valid => [(0, 0); 2],
+        PaddingConfig2d::Same => return conv.forward(x),
+    };
+    let options = ConvOptions::new_with_padding(conv.stride, padding, conv.dilation, conv.groups);
+    conv2d(x, conv.weight.val(), conv.bias.as_ref().map(|b| b.val()), options)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use burn::tensor::Distribution;
+    use burn::tensor::TensorData;
+
+    /// Deterministic values in [-scale, scale) (the device's generator is shared by parallel tests).
+    fn values<const D: usize>(
+        shape: [usize; D],
+        seed: u64,
+        scale: f32,
+        device: &Device,
+    ) -> Tensor<D> {
+        let mut state = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        let n: usize = shape.iter().product();
+        let v: Vec<f32> = (0..n)
+            .map(|_| {
+                state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                scale * (2.0 * ((state >> 40) as f32 / (1u64 << 24) as f32) - 1.0)
+            })
+            .collect();
+        Tensor::from_data(TensorData::new(v, shape), device)
+    }
 
     /// Output, input gradient, weight gradient and bias gradient of `conv` for a fixed loss.
     fn run(
@@ -225,14 +285,13 @@ mod tests {
         options: ConvOptions<2>,
         device: &Device,
     ) -> [Vec<f32>; 4] {
-        device.seed(3);
         let (xs, ws) = shapes;
-        let x = Tensor::<4>::random(xs, Distribution::Normal(0.0, 1.0), device).require_grad();
-        let w = Tensor::<4>::random(ws, Distribution::Normal(0.0, 0.3), device).require_grad();
-        let b = Tensor::<1>::random([ws[0]], Distribution::Normal(0.0, 1.0), device).require_grad();
+        let x = values(xs, 1, 1.0, device).require_grad();
+        let w = values(ws, 2, 0.5, device).require_grad();
+        let b = values([ws[0]], 3, 1.0, device).require_grad();
         let y = conv(x.clone(), w.clone(), Some(b.clone()), options);
         // A loss whose gradient differs per output element.
-        let probe = Tensor::<4>::random(y.dims(), Distribution::Normal(0.0, 1.0), device);
+        let probe = values(y.dims(), 4, 1.0, device);
         let grads = (y.clone() * probe).sum().backward();
         let vec = |t: Tensor<4>| t.into_data().try_to_vec::<f32>().unwrap();
         [
@@ -266,7 +325,7 @@ mod tests {
         for device in devices {
             for (xs, ws, s, p, d, g) in cases {
                 let options = ConvOptions::new([s; 2], [p; 2], [d; 2], g);
-                let ours = run(conv2d, (xs, ws), options.clone(), &device);
+                let ours = run(products_conv2d, (xs, ws), options.clone(), &device);
                 let burns = run(burn::tensor::module::conv2d, (xs, ws), options, &device);
                 for (name, (a, b)) in ["output", "input grad", "weight grad", "bias grad"]
                     .iter()
@@ -280,5 +339,38 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn a_burn_conv2d_module_gives_its_own_output() {
+        use burn::nn::conv::Conv2dConfig;
+        let device = Device::flex().autodiff();
+        for (stride, padding) in [
+            (1, PaddingConfig2d::Explicit(1, 1, 1, 1)),
+            (2, PaddingConfig2d::Explicit(3, 3, 3, 3)),
+            (1, PaddingConfig2d::Same),
+        ] {
+            let conv = Conv2dConfig::new([3, 5], [3, 3])
+                .with_stride([stride; 2])
+                .with_padding(padding)
+                .init(&device);
+            let x = values([2, 3, 10, 10], 5, 1.0, &device);
+            let a = conv.forward(x.clone()).into_data().try_to_vec::<f32>().unwrap();
+            let b = forward_conv2d(&conv, x).into_data().try_to_vec::<f32>().unwrap();
+            assert_eq!(a.len(), b.len());
+            assert!(max_rel(&b, &a) < 1e-6, "stride {stride}: {:e}", max_rel(&b, &a));
+        }
+    }
+
+    #[test]
+    fn small_convolutions_keep_burns_backward() {
+        let options = ConvOptions::new([1; 2], [1; 2], [1; 2], 1);
+        // The CPU preset's widest layer at batch 16 and the paper's 64 -> 64 layer at batch 64.
+        assert_eq!(multiply_adds(&[16, 16, 36, 36], &[16, 16, 3, 3], &options), 47_775_744);
+        assert!(multiply_adds(&[16, 16, 36, 36], &[16, 16, 3, 3], &options) < PRODUCTS_FROM);
+        assert_eq!(multiply_adds(&[64, 64, 72, 72], &[64, 64, 3, 3], &options), 12_230_590_464);
+        let strided = ConvOptions::new([2; 2], [3; 2], [1; 2], 1);
+        // torchvision's stem: 76 px -> 38 px.
+        assert_eq!(multiply_adds(&[1, 3, 76, 76], &[64, 3, 7, 7], &strided), 64 * 3 * 49 * 38 * 38);
     }
 }

@@ -8,10 +8,10 @@
 
 use std::sync::Arc;
 
+use crate::conv2d::conv2d;
 use burn::module::{Module, Param};
 use burn::nn::conv::Conv2d;
 use burn::nn::PaddingConfig2d;
-use crate::conv2d::conv2d;
 use burn::tensor::ops::ConvOptions;
 use burn::tensor::{Device, Distribution, Tensor, TensorData};
 use equi_core::basis::{generalized_he_std, BasisConfig, KernelBasis};

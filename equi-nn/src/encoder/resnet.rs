@@ -10,6 +10,8 @@ use std::path::Path;
 use burn::config::Config;
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
+
+use crate::conv2d::forward_conv2d;
 use burn::nn::{
     BatchNorm, BatchNormConfig, GroupNorm, GroupNormConfig, Linear, LinearConfig, PaddingConfig2d,
 };
@@ -104,11 +106,11 @@ impl BasicBlock {
 
     fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let shortcut = match &self.downsample {
-            Some(d) => d.bn.forward(d.conv.forward(x.clone())),
+            Some(d) => d.bn.forward(forward_conv2d(&d.conv, x.clone())),
             None => x.clone(),
         };
-        let h = relu(self.bn1.forward(self.conv1.forward(x)));
-        relu(self.bn2.forward(self.conv2.forward(h)) + shortcut)
+        let h = relu(self.bn1.forward(forward_conv2d(&self.conv1, x)));
+        relu(self.bn2.forward(forward_conv2d(&self.conv2, h)) + shortcut)
     }
 }
 
@@ -211,7 +213,7 @@ impl ResNet {
     /// The trunk without pooling or fc: `[B, C, H, W] -> [B, 8 width, H/32, W/32]` (512x3x3
     /// for a 76x76 ResNet-18 input).
     pub fn trunk(&self, x: Tensor<4>) -> Tensor<4> {
-        let x = relu(self.bn1.forward(self.conv1.forward(x)));
+        let x = relu(self.bn1.forward(forward_conv2d(&self.conv1, x)));
         let mut x =
             max_pool2d(x, MaxPoolOptions::new([3, 3]).with_stride([2, 2]).with_padding([1, 1]));
         for stage in [&self.layer1, &self.layer2, &self.layer3, &self.layer4] {

@@ -19,6 +19,15 @@ use crate::scheduler::{
 };
 use crate::unet::{ConditionalUnet1d, ConditionalUnet1dConfig};
 
+/// An executed action chunk decoded to absolute poses.
+#[derive(Clone, Debug, PartialEq)]
+pub struct AbsoluteChunk {
+    /// `[B, n_action_steps, 10]` absolute `[pos, rot6d, gripper]` actions, row-major.
+    pub actions: Vec<f32>,
+    /// Sampled horizon steps whose rotation could not be decoded and was replaced by "no turn".
+    pub repaired_rotations: usize,
+}
+
 /// Configuration of a [`DiffusionPolicy`]; defaults are the paper's.
 #[derive(Config, Debug)]
 pub struct DiffusionPolicyConfig {
@@ -297,13 +306,19 @@ impl<E: ImageEncoder + Module> DiffusionPolicy<E> {
         &self,
         obs: &ObservationBatch,
         currents: &[Pose],
-    ) -> crate::Result<Vec<f32>> {
+    ) -> crate::Result<AbsoluteChunk> {
         self.decode_chunk(self.sample_horizon(obs)?, currents)
     }
 
     /// A sampled horizon `[B, horizon, 10]` (unnormalised, in the policy's representation)
     /// decoded at the current poses into the absolute executed chunk `[B, n_action_steps, 10]`.
-    pub fn decode_chunk(&self, horizon: Tensor<3>, currents: &[Pose]) -> crate::Result<Vec<f32>> {
+    /// A sampled rotation that Gram-Schmidt cannot decode (zero or parallel rows) is replaced
+    /// by the representation's "no turn" ([`ActionRepresentation::repair_rot6d`]) and counted.
+    pub fn decode_chunk(
+        &self,
+        horizon: Tensor<3>,
+        currents: &[Pose],
+    ) -> crate::Result<AbsoluteChunk> {
         let [b, t, a] = horizon.dims();
         if a != ACTION_DIM || t != self.horizon {
             return Err(shape_err(
@@ -322,6 +337,8 @@ impl<E: ImageEncoder + Module> DiffusionPolicy<E> {
             ));
         }
         let mut buf: Vec<f32> = horizon.into_data().try_to_vec().expect("float actions");
+        let repaired_rotations =
+            self.action_representation.repair_rot6d(currents, &mut buf, self.horizon);
         self.action_representation
             .decode_batch(currents, &mut buf, self.horizon)
             .map_err(|e| shape_err("predict_absolute", e.to_string()))?;
@@ -332,7 +349,7 @@ impl<E: ImageEncoder + Module> DiffusionPolicy<E> {
                 &w[start * ACTION_DIM..(start + self.n_action_steps) * ACTION_DIM],
             );
         }
-        Ok(out)
+        Ok(AbsoluteChunk { actions: out, repaired_rotations })
     }
 
     /// The executed action chunk `[B, n_action_steps, A]`.

@@ -38,8 +38,10 @@ fn relative_chunks_decode_at_the_current_pose() {
     let t = Pose::from_pos_axis_angle([0.3, -0.1, 0.2], [0.0, 0.0, 1.2]).unwrap();
     let sampled = policy.sample_horizon(&obs).unwrap();
     let rel: Vec<f32> = sampled.clone().into_data().try_to_vec().unwrap();
-    let abs = policy.decode_chunk(sampled, &[t, Pose::identity()]).unwrap();
-    assert_eq!(policy.predict_absolute(&obs, &[t, Pose::identity()]).unwrap().len(), 80);
+    let chunk = policy.decode_chunk(sampled, &[t, Pose::identity()]).unwrap();
+    assert_eq!(chunk.repaired_rotations, 0);
+    let abs = chunk.actions;
+    assert_eq!(policy.predict_absolute(&obs, &[t, Pose::identity()]).unwrap().actions.len(), 80);
     assert_eq!(abs.len(), 2 * 4 * 10);
     // Element 0 at chunk step s is T * a[1 + s]; element 1 (identity pose) is a[1 + s] itself.
     for s in 0..4 {
@@ -60,4 +62,17 @@ fn relative_chunks_decode_at_the_current_pose() {
     }
     let e = policy.predict_absolute(&obs, &[t]).unwrap_err();
     assert!(e.to_string().contains("1 current poses for a batch of 2"), "{e}");
+
+    // A sampled step whose rotation rows are parallel is executed as "no turn" and counted,
+    // where decoding it strictly would abort an evaluation.
+    let mut horizon: Vec<f32> =
+        (0..8).flat_map(|_| Pose::identity().action10(1.0)).map(|x| x as f32).collect();
+    horizon[2 * 10 + 3..2 * 10 + 9].copy_from_slice(&[1.0, 0.0, 0.0, 2.0, 0.0, 0.0]);
+    let horizon = Tensor::<3>::from_data(burn::tensor::TensorData::new(horizon, [1, 8, 10]), &d);
+    let chunk = policy.decode_chunk(horizon, &[t]).unwrap();
+    assert_eq!(chunk.repaired_rotations, 1);
+    // Chunk step 1 is horizon step 2 (n_obs_steps 2): the current pose itself.
+    let step: Vec<f64> = chunk.actions[10..20].iter().map(|&x| x as f64).collect();
+    let (pose, _) = Pose::from_action10(&step).unwrap();
+    assert!(pose.rotation().angle_to(&t.rotation()) < 1e-5);
 }

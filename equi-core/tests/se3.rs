@@ -250,3 +250,34 @@ fn bad_input_returns_errors() {
     let e = ProprioRepresentation::World.encode(&[t], &[nan, 0.0], 2).unwrap_err();
     assert!(matches!(e, EquiError::NonFinite { .. }), "{e}");
 }
+
+#[test]
+fn repair_rot6d_replaces_only_undecodable_rotations_by_no_turn() {
+    let t = Pose::from_pos_axis_angle([0.3, -0.1, 0.2], [0.0, 0.4, 1.2]).unwrap();
+    let turn = Pose::from_pos_axis_angle([0.0, 0.1, 0.0], [0.5, 0.0, 0.0]).unwrap();
+    for rep in reps() {
+        // Step 0 decodable, step 1 parallel rows, step 2 a zero first row, step 3 NaN (an error
+        // for decode_batch, not a repair).
+        let mut buf: Vec<f32> =
+            [turn.action10(1.0); 4].concat().iter().map(|&x| x as f32).collect();
+        buf[13..19].copy_from_slice(&[1.0, 0.0, 0.0, 3.0, 0.0, 0.0]);
+        buf[23..26].copy_from_slice(&[0.0; 3]);
+        buf[33] = f32::NAN;
+        let before = buf.clone();
+        assert_eq!(rep.repair_rot6d(&[t], &mut buf, 4), 2, "{rep:?}");
+        assert_eq!(buf[..10], before[..10]);
+        assert!(buf[33].is_nan());
+        // The repaired steps decode to the representation's "no turn".
+        let no_turn = match rep {
+            ActionRepresentation::Absolute => t.rotation(),
+            _ => Pose::identity().rotation(),
+        };
+        for step in 1..3 {
+            let v: Vec<f64> = buf[step * 10..(step + 1) * 10].iter().map(|&x| x as f64).collect();
+            let (pose, grip) = Pose::from_action10(&v).unwrap();
+            assert!(pose.rotation().angle_to(&no_turn) < 1e-6, "{rep:?} step {step}");
+            assert_eq!(pose.position(), [0.0, 0.1, 0.0].map(|x: f64| x as f32 as f64));
+            assert_eq!(grip, 1.0);
+        }
+    }
+}

@@ -105,6 +105,32 @@ impl ActionRepresentation {
         self.batch(currents, actions, horizon, false)
     }
 
+    /// Replaces every finite rot6d of `[batch, horizon, 10]` actions that Gram-Schmidt cannot
+    /// decode (zero or parallel rows) by this representation's "no turn": the current
+    /// orientation for `Absolute`, the identity for `Relative` and `Delta`; returns how many.
+    /// For sampled network outputs, which Diffusion Policy decodes with an epsilon instead;
+    /// user data goes through [`Self::decode_batch`] and its errors.
+    pub fn repair_rot6d(&self, currents: &[Pose], actions: &mut [f32], horizon: usize) -> usize {
+        let mut repaired = 0;
+        for (current, window) in
+            currents.iter().zip(actions.chunks_mut(horizon.max(1) * ACTION_DIM))
+        {
+            let still = match self {
+                Self::Absolute => current.rot6d(),
+                Self::Relative | Self::Delta => Pose::identity().rot6d(),
+            };
+            for v in window.chunks_exact_mut(ACTION_DIM) {
+                if v.iter().all(|x| x.is_finite()) && !rows_decodable(v) {
+                    for (dst, &src) in v[3..9].iter_mut().zip(&still) {
+                        *dst = src as f32;
+                    }
+                    repaired += 1;
+                }
+            }
+        }
+        repaired
+    }
+
     fn batch(
         &self,
         currents: &[Pose],
@@ -154,16 +180,21 @@ impl ActionRepresentation {
     }
 }
 
-/// Checks one `[pos, rot6d, gripper]` vector: finite, and a rot6d that Gram-Schmidt can
-/// decode (the full decoder runs only to word the error).
-fn validate(v: &[f32]) -> Result<()> {
-    let ok_finite = v.iter().all(|x| x.is_finite());
+/// Whether Gram-Schmidt can decode the rot6d of one `[pos, rot6d, gripper]` vector (rows
+/// neither zero nor parallel).
+fn rows_decodable(v: &[f32]) -> bool {
     let a = Vector3::new(v[3] as f64, v[4] as f64, v[5] as f64);
     let b = Vector3::new(v[6] as f64, v[7] as f64, v[8] as f64);
     let (na2, nb2) = (a.norm_squared(), b.norm_squared());
     // |b - (a.b) a / |a|^2| = |a x b| / |a|, compared as in `matrix_from_rot6d`.
-    let ok_rows = na2 >= 1e-24 && a.cross(&b).norm_squared() > 1e-18 * na2 * nb2.max(1e-6);
-    if ok_finite && ok_rows {
+    na2 >= 1e-24 && a.cross(&b).norm_squared() > 1e-18 * na2 * nb2.max(1e-6)
+}
+
+/// Checks one `[pos, rot6d, gripper]` vector: finite, and a rot6d that Gram-Schmidt can
+/// decode (the full decoder runs only to word the error).
+fn validate(v: &[f32]) -> Result<()> {
+    let ok_finite = v.iter().all(|x| x.is_finite());
+    if ok_finite && rows_decodable(v) {
         return Ok(());
     }
     let v64: Vec<f64> = v.iter().map(|&x| x as f64).collect();

@@ -33,7 +33,7 @@ fn main() {
     let mut envs = VecEnv::new(config.env(), base..base + n as u64);
     let (batch, currents) =
         first_observation_batch(&config, &mut envs, &dev).expect("observations");
-    let flat = policy.predict_absolute(&batch, &currents).expect("a chunk");
+    let flat = policy.predict_absolute(&batch, &currents).expect("a chunk").actions;
     let per = config.n_action_steps * 10;
     let (mut nearer0, mut cos_sum) = (0, 0.0);
     for (i, env) in envs.envs.iter().enumerate() {

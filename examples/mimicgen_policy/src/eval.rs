@@ -38,6 +38,8 @@ pub struct Rollouts {
     pub lengths: Vec<usize>,
     /// Seconds of each batched policy call, with its batch size.
     pub calls: Vec<(usize, f64)>,
+    /// Sampled rotations that could not be decoded and were replaced by "no turn".
+    pub repaired_rotations: usize,
     /// Episode 0's frames (eye-in-hand, external), `n x n x 3` each, if recorded.
     pub frames: Vec<(Vec<u8>, Vec<u8>)>,
 }
@@ -162,8 +164,10 @@ pub fn evaluate(
             let start = Instant::now();
             let hs: Vec<&VecDeque<Observation>> = replan.iter().map(|&i| &histories[i]).collect();
             let (batch, currents) = observation_batch(config, &hs, device)?;
-            let flat = policy.predict_absolute(&batch, &currents)?;
+            let chunk = policy.predict_absolute(&batch, &currents)?;
             out.calls.push((replan.len(), start.elapsed().as_secs_f64()));
+            out.repaired_rotations += chunk.repaired_rotations;
+            let flat = chunk.actions;
             for (k, &i) in replan.iter().enumerate() {
                 let per = config.n_action_steps * 10;
                 chunks[i] = flat[k * per..(k + 1) * per]

@@ -101,7 +101,7 @@ pub fn offline_action_error(
         let now = steps[config.n_obs_steps - 1];
         let (obs, _) = b.gather(&[i], &[(off, off)], device)?;
         let current = valid[k].poses[now];
-        let pred = policy.predict_absolute(&obs, &[current])?;
+        let pred = policy.predict_absolute(&obs, &[current])?.actions;
         let p = valid[k].actions[now].0.position();
         err += dist([pred[0] as f64, pred[1] as f64, pred[2] as f64], p);
         stay += dist(current.position(), p);
@@ -292,6 +292,7 @@ fn summarise(
         batched_call_seconds: r.calls.iter().map(|c| c.1).sum::<f64>() / calls,
         batched_call_size: r.calls.iter().map(|c| c.0 as f64).sum::<f64>() / calls,
         parameters: trained.policy.num_params(),
+        repaired_rotations: r.repaired_rotations,
         wall_seconds: wall,
     })
 }

@@ -171,6 +171,10 @@ pub struct Summary {
     pub batched_call_size: f64,
     /// Policy parameters.
     pub parameters: usize,
+    /// Sampled rotations of the final evaluation that Gram-Schmidt could not decode, executed
+    /// as "no turn" (absent in reports written before it was counted).
+    #[serde(default)]
+    pub repaired_rotations: usize,
     /// Wall time of the whole command.
     pub wall_seconds: f64,
 }
@@ -193,6 +197,7 @@ impl Summary {
              | latency per action chunk (batch 1) | {:.1} ms |\n\
              | batched evaluation call | {:.1} ms for {:.1} episodes |\n\
              | parameters | {} |\n\
+             | sampled rotations replaced by \"no turn\" | {} |\n\
              | wall time | {:.1} s |\n\n",
             self.method,
             self.task,
@@ -218,6 +223,7 @@ impl Summary {
             1000.0 * self.batched_call_seconds,
             self.batched_call_size,
             self.parameters,
+            self.repaired_rotations,
             self.wall_seconds,
         );
         s.push_str(

@@ -1,8 +1,7 @@
 //! `conv2d` with a training backward built from matrix products and forward convolutions.
 //!
 //! burn 0.22 differentiates `conv2d` with a transposed convolution for the input gradient and a
-//! convolution with batch and channels swapped (an `[n, 9]`-row im2col per input channel) for the
-//! weight gradient. Here, on flex and ndarray and for layers of at least [`PRODUCTS_FROM`]
+//! convolution with batch and channels swapped for the weight gradient. Here, on flex and ndarray and for layers of at least [`PRODUCTS_FROM`]
 //! multiply-adds, for `y = x * w` (`x: [B, C_in, H, W]`, `w: [C_out, C_in, k_h, k_w]`):
 //! - input gradient (stride 1, dilation 1, one group): `dx = dy * flip(w)^T`, a forward
 //!   convolution with padding `k - 1 - p`, the filter flipped in space and its channels swapped;
@@ -129,19 +128,19 @@ fn input_grad<B: Backend>(
     B::conv2d(grad, flipped, None, back)
 }
 
-/// `dw[o, c, i, j] = sum_{b, y, x} dy[b, o, y, x] x_pad[b, c, s y + d i, s x + d j]` as one batched
-/// matrix product per chunk of images; burn's backward for grouped convolutions.
+/// `dw[o, c, i, j] = sum_{b, y, x} dy[b, o, y, x] x_pad[b, c, s y + d i, s x + d j]` as one matrix
+/// product per chunk of images; burn's backward for grouped convolutions and empty batches.
 fn weight_grad<B: Backend>(
     x: FloatTensor<B>,
     weight: FloatTensor<B>,
     grad: FloatTensor<B>,
     options: ConvOptions<2>,
 ) -> FloatTensor<B> {
-    if options.groups != 1 {
+    let batch = x.shape().dims::<4>()[0];
+    if options.groups != 1 || batch == 0 {
         return B::conv2d_weight_backward(x, weight, grad, options);
     }
     let [c_out, c_in, kh, kw] = weight.shape().dims();
-    let batch = x.shape().dims::<4>()[0];
     let [_, _, ho, wo] = grad.shape().dims();
     let padding = options.padding;
     let x = if padding.iter().any(|&(a, b)| a + b > 0) {

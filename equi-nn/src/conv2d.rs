@@ -203,13 +203,17 @@ pub fn conv2d(
     bias: Option<Tensor<1>>,
     options: ConvOptions<2>,
 ) -> Tensor<4> {
-    let device = x.device();
-    let on_cpu = device == Device::flex() || device == Device::ndarray();
-    if on_cpu && multiply_adds(&x.dims(), &weight.dims(), &options) >= PRODUCTS_FROM {
+    if is_cpu(&x.device()) && multiply_adds(&x.dims(), &weight.dims(), &options) >= PRODUCTS_FROM {
         products_conv2d(x, weight, bias, options)
     } else {
         burn::tensor::module::conv2d(x, weight, bias, options)
     }
+}
+
+/// Whether `device` is a CPU backend (flex or ndarray, with or without autodiff), where host
+/// products and this module's backward apply.
+pub fn is_cpu(device: &Device) -> bool {
+    *device == Device::flex() || *device == Device::ndarray()
 }
 
 /// Multiply-adds of the forward: `B C_out H' W' (C_in / groups) k_h k_w`.

@@ -20,7 +20,9 @@ use std::sync::{Arc, OnceLock};
 
 use burn::nn::conv::{Conv1d, ConvTranspose1d};
 use burn::nn::PaddingConfig1d;
-use burn::tensor::{DType, Device, Tensor, TensorData};
+use burn::tensor::{DType, Tensor, TensorData};
+
+use equi_nn::conv2d::is_cpu;
 
 use super::skinny_matmul::{skinny_matmul, MAX_SKINNY_N};
 use crate::error::DiffusionError;
@@ -65,10 +67,9 @@ impl Weight {
     /// gradients stays a tensor, so the product stays differentiable).
     fn host(&self) -> Option<&[f32]> {
         let data = self.host.get_or_init(|| {
-            let device = self.tensor.device();
-            #[allow(deprecated)] // ndarray is deprecated in favour of flex, and still a CPU device
-            let on_cpu = device == Device::flex() || device == Device::ndarray();
-            let readable = on_cpu && self.tensor.dtype() == DType::F32 && !self.tensor.is_tracked();
+            let readable = is_cpu(&self.tensor.device())
+                && self.tensor.dtype() == DType::F32
+                && !self.tensor.is_tracked();
             readable.then(|| Arc::new(self.tensor.clone().into_data()))
         });
         data.as_deref().map(|d| d.as_slice::<f32>().expect("an f32 weight"))

@@ -259,12 +259,12 @@ pub fn forward_conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use burn::tensor::TensorData;
 
     /// Deterministic values in [-scale, scale) (the device's generator is shared by parallel tests).
-    fn values<const D: usize>(
+    pub(crate) fn values<const D: usize>(
         shape: [usize; D],
         seed: u64,
         scale: f32,
@@ -305,7 +305,7 @@ mod tests {
         ]
     }
 
-    fn max_rel(a: &[f32], b: &[f32]) -> f32 {
+    pub(crate) fn max_rel(a: &[f32], b: &[f32]) -> f32 {
         let scale = b.iter().fold(0f32, |m, v| m.max(v.abs())).max(1e-6);
         a.iter().zip(b).fold(0f32, |m, (p, q)| m.max((p - q).abs())) / scale
     }

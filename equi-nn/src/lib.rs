@@ -17,6 +17,9 @@ pub mod error;
 pub mod field_type;
 pub mod frame_averaging;
 pub mod geometric_tensor;
+// The backend extension names ndarray, which burn 0.22 deprecates in favour of flex.
+#[allow(deprecated)]
+pub mod group_norm;
 pub mod normalization;
 pub mod pointwise;
 pub mod pooling;

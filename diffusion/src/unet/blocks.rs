@@ -13,6 +13,7 @@ use burn::nn::conv::{Conv1d, Conv1dConfig};
 use burn::nn::{GroupNorm, GroupNormConfig, Linear, LinearConfig, PaddingConfig1d};
 use burn::tensor::activation::mish;
 use burn::tensor::{Device, Tensor, TensorData};
+use equi_nn::group_norm::group_norm;
 
 use super::matmul_conv::MatmulConv1d;
 
@@ -38,7 +39,7 @@ impl Conv1dBlock {
 
     /// `[B, cin, T] -> [B, cout, T]`.
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
-        mish(self.norm.forward(self.conv.forward(x)))
+        mish(group_norm(&self.norm, self.conv.forward(x)))
     }
 
     /// [`Self::forward`], with `conv` (this block's conv as a matrix product) when given.
@@ -47,7 +48,7 @@ impl Conv1dBlock {
             Some(c) => c.forward(x),
             None => self.conv.forward(x),
         };
-        mish(self.norm.forward(y))
+        mish(group_norm(&self.norm, y))
     }
 }
 

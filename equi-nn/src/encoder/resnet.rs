@@ -52,7 +52,7 @@ impl Norm {
     fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         match self {
             Norm::Batch(n) => n.forward(x),
-            Norm::Group(n) => n.forward(x),
+            Norm::Group(n) => crate::group_norm::group_norm(n, x),
         }
     }
 }

@@ -143,13 +143,14 @@ impl PredictionKind {
 pub enum Preset {
     /// Sized for a 2-core CPU (one observation step, 40 px renders without random crop, a C8
     /// encoder of 2-2-4-8-16-32 regular fields whose residual blocks start as their shortcuts, a
-    /// [64, 128, 256] U-Net predicting the clean actions, 3000 steps of batch 16, DDIM-16 at
+    /// [64, 128, 256] U-Net predicting the clean actions, 4000 steps of batch 16, DDIM-16 at
     /// evaluation).
     ///
     /// Batch 16 rather than 32: more optimizer steps per second (Stack D1, seed 0, the expert
     /// that opened at once after an empty closing: 13/50 successes and 48/50 grasps with 2000
     /// steps of batch 16, 6/50 and 34/50 with 1000 steps of batch 32). 3000 steps rather than
-    /// 2000: 17/50 against 7/50 on seed 0 with the current expert.
+    /// 2000: 17/50 against 7/50 on seed 0 with the current expert; 4000 rather than 3000: 42/50
+    /// and 21/50 against 25/50 and 19/50 on seeds 0 and 3.
     Cpu,
     /// The paper's hyper-parameters (DESIGN.md section 7), for a GPU.
     Paper,
@@ -265,7 +266,7 @@ impl RunConfig {
                 cnn_width: 16,
                 train_timesteps: 100,
                 batch_size: 16,
-                steps: 3000,
+                steps: 4000,
                 lr: 1e-3,
                 warmup_steps: 100,
                 eval_every: 1000,

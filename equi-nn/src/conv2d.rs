@@ -34,8 +34,8 @@ pub const PRODUCTS_FROM: usize = 1 << 30;
 /// images at a time as fit, at least one.
 const COLS_BUDGET: usize = 4 << 20;
 
-/// The convolution as a backend operation whose autodiff backward is [`input_grad`] and
-/// [`weight_grad`].
+/// The convolution as a backend operation whose autodiff backward is `input_grad` and
+/// `weight_grad`.
 #[backend_extension(Flex, NdArray, Autodiff)]
 pub trait Conv2dBackward: Backend {
     /// `[B, C_in, H, W] * [C_out, C_in, k_h, k_w] -> [B, C_out, H', W']`, no bias.
@@ -195,7 +195,7 @@ fn weight_grad<B: Backend>(
 }
 
 /// burn's `conv2d` (`[B, C_in, H, W] -> [B, C_out, H', W']`, bias `[C_out]`), differentiated
-/// with [`input_grad`] and [`weight_grad`] on flex and ndarray from [`PRODUCTS_FROM`]
+/// with `input_grad` and `weight_grad` on flex and ndarray from [`PRODUCTS_FROM`]
 /// multiply-adds on.
 pub fn conv2d(
     x: Tensor<4>,

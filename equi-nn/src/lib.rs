@@ -6,7 +6,9 @@
 //! - pointwise nonlinearities, InnerBatchNorm, (antialiased) pooling, group pooling and
 //!   restriction to subgroups;
 //! - [`encoder`]: the paper's equivariant ResNet encoder and the CNN baseline;
-//! - [`FrameAveraging`]: C_N-equivariance (or invariance) for any image encoder.
+//! - [`FrameAveraging`]: C_N-equivariance (or invariance) for any image encoder;
+//! - [`conv2d`] and [`group_norm`]: burn's conv2d and GroupNorm with their own training backward
+//!   on the CPU backends.
 #![warn(missing_docs)]
 
 // The backend extension names ndarray, which burn 0.22 deprecates in favour of flex.

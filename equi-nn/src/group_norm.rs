@@ -324,17 +324,11 @@ impl<B: Backend, C: CheckpointStrategy> GroupNormFused for Autodiff<B, C> {
         let device = x.device();
         let (xs, gs) = (host::<B>(x), host::<B>(gamma.into_primitive()));
         let bs = host::<B>(beta.into_primitive());
-        let eps = epsilon as f32;
+        let (y, mean, rstd) = forward(&xs, &gs, &bs, layout, epsilon as f32);
+        let y = B::float_from_data(TensorData::new(y, shape.clone()), &device);
         match prep {
-            OpsKind::Tracked(prep) => {
-                let (y, mean, rstd) = forward(&xs, &gs, &bs, layout, eps);
-                let y = B::float_from_data(TensorData::new(y, shape.clone()), &device);
-                prep.finish((xs, mean, rstd, gs, layout, shape), y)
-            }
-            OpsKind::UnTracked(prep) => {
-                let (y, _, _) = forward(&xs, &gs, &bs, layout, eps);
-                prep.finish(B::float_from_data(TensorData::new(y, shape), &device))
-            }
+            OpsKind::Tracked(prep) => prep.finish((xs, mean, rstd, gs, layout, shape), y),
+            OpsKind::UnTracked(prep) => prep.finish(y),
         }
     }
 }

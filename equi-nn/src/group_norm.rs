@@ -51,12 +51,13 @@ pub trait GroupNormFused: Backend {
 impl GroupNormFused for Flex {}
 impl GroupNormFused for NdArray {}
 
-/// A tensor's values on the host.
-fn host<B: Backend>(t: FloatTensor<B>) -> Vec<f32> {
+/// An f32 CPU tensor's values on the host (for the CPU backend extensions: this one and
+/// `diffusion`'s fused Mish).
+pub fn host<B: Backend>(t: FloatTensor<B>) -> Vec<f32> {
     burn::tensor::read_sync(B::float_into_data(t))
         .expect("a CPU tensor reads back")
         .into_vec::<f32>()
-        .expect("group_norm_fused is only called on f32 tensors")
+        .expect("the fused CPU operations are only called on f32 tensors")
 }
 
 /// Sizes of one normalisation: `samples x groups` runs of `channels / groups * positions`.

@@ -11,9 +11,10 @@
 use burn::module::Module;
 use burn::nn::conv::{Conv1d, Conv1dConfig};
 use burn::nn::{GroupNorm, GroupNormConfig, Linear, LinearConfig, PaddingConfig1d};
-use burn::tensor::activation::mish;
 use burn::tensor::{Device, Tensor, TensorData};
 use equi_nn::group_norm::group_norm;
+
+use super::mish::mish;
 
 use super::matmul_conv::MatmulConv1d;
 
@@ -117,7 +118,9 @@ impl ConditionalResidualBlock1d {
     /// The FiLM projection `Linear(Mish(cond))`: `[B, cond_dim] -> [B, cout]` (bias only) or
     /// `[B, 2 cout]` (scale, then bias).
     pub fn film(&self, cond: Tensor<2>) -> Tensor<2> {
-        self.cond_encoder.forward(mish(cond))
+        // burn's Mish: `cond` feeds every block, and the fused form would add the parts of its
+        // gradient in another order (the same value up to the last bits).
+        self.cond_encoder.forward(burn::tensor::activation::mish(cond))
     }
 
     /// The block on `x: [B, cin, T]` with FiLM values `embed` (`[B or 1, cout or 2 cout]`, see

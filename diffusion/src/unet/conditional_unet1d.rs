@@ -14,13 +14,13 @@ use burn::module::Module;
 use burn::nn::conv::{Conv1d, Conv1dConfig, ConvTranspose1d, ConvTranspose1dConfig};
 use burn::nn::{Linear, LinearConfig, PaddingConfig1d};
 use burn::store::{ModuleSnapshot, PyTorchToBurnAdapter, SafetensorsStore};
-use burn::tensor::activation::mish;
 use burn::tensor::{Device, Tensor};
 
 use super::blocks::{
     sinusoidal_embedding, ConditionalResidualBlock1d, Conv1dBlock, ResidualBlockConvs,
 };
 use super::matmul_conv::MatmulConv1d;
+use super::mish::mish;
 use crate::error::DiffusionError;
 
 /// Configuration of a [`ConditionalUnet1d`]; defaults follow the paper (DESIGN.md section 7).

@@ -3,6 +3,9 @@
 mod blocks;
 mod conditional_unet1d;
 mod matmul_conv;
+// The backend extension names ndarray, which burn 0.22 deprecates in favour of flex.
+#[allow(deprecated)]
+pub mod mish;
 mod prepared;
 mod skinny_matmul;
 

@@ -3,7 +3,7 @@
 //!
 //! burn composes Mish of nine tensor operations (softplus with its overflow mask, tanh, a
 //! product) and differentiates each one, recomputing `exp` and `tanh` in the backward. Here
-//! the forward is one pass that keeps `e = exp(x)` and `t = tanh(softplus(x))`, and the backward
+//! the forward is one pass that keeps `e = exp(min(x, 20))` and `t = tanh(softplus(x))`, and the backward
 //! one pass: `dx = dy t + dy x (1 - t²) e / (1 + e)` (for `x > 20`, where softplus is `x`,
 //! `dx = dy t + dy x (1 - t²)`). Every product and sum is the one burn's autodiff evaluates, in
 //! the same order, so on flex the output and the input gradient are bit for bit burn's (tested;
@@ -64,6 +64,8 @@ fn backward(dy: &[f32], x: &[f32], e: &[f32], t: &[f32]) -> Vec<f32> {
         .map(|((&d, &v), (&ev, &tv))| {
             let through_product = d * tv;
             let through_tanh = (d * v) * (-(tv * tv) + 1.0);
+            // The `0.0 +` are the zeros burn's masks add (the softplus branch not taken); they
+            // keep the sign of a zero gradient burn's.
             if v > THRESHOLD {
                 0.0 + (through_tanh + through_product)
             } else {

@@ -191,6 +191,10 @@ pub struct RunConfig {
     pub crop: usize,
     /// Eye-in-hand field of view (degrees).
     pub fov_deg: f64,
+    /// Rays per pixel side of the rendered cameras (1: one ray through each pixel centre; `s`:
+    /// each pixel the mean of an `s x s` sub-pixel grid). Older configurations read 1.
+    #[serde(default = "one")]
+    pub render_samples: usize,
     /// Predicted steps.
     pub horizon: usize,
     /// Observation steps.
@@ -237,6 +241,10 @@ pub struct RunConfig {
     pub pretrained: Option<std::path::PathBuf>,
 }
 
+fn one() -> usize {
+    1
+}
+
 impl RunConfig {
     /// The preset's values for the default study choice (relative trajectory, C8 equivariant
     /// encoder, eye-in-hand only) on Stack D1.
@@ -256,6 +264,7 @@ impl RunConfig {
                 resolution: 40,
                 crop: 40,
                 fov_deg: CPU_FOV_DEG,
+                render_samples: 1,
                 horizon: 16,
                 n_obs_steps: 1,
                 n_action_steps: 8,
@@ -305,6 +314,10 @@ impl RunConfig {
     pub fn env(&self) -> EnvConfig {
         let mut env = EnvConfig::new(self.task, self.resolution);
         env.in_hand.fov_deg = self.fov_deg;
+        env.in_hand.samples = self.render_samples;
+        if let Some(external) = &mut env.external {
+            external.samples = self.render_samples;
+        }
         if self.observation == ObservationKind::InHand {
             env.external = None;
         }

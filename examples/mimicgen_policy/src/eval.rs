@@ -131,8 +131,10 @@ pub fn evaluate(
 ) -> Result<Rollouts> {
     let mut env_config = config.env();
     if record && env_config.external.is_none() {
-        env_config.external =
-            Some(crate::render::CameraConfig { resolution: config.resolution, fov_deg: 60.0 });
+        env_config.external = Some(crate::render::CameraConfig {
+            samples: config.render_samples,
+            ..crate::render::CameraConfig::new(config.resolution, 60.0)
+        });
     }
     let base = EVAL_SEED_OFFSET + config.seed;
     device.seed(base);

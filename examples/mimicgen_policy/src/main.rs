@@ -144,6 +144,10 @@ struct Options {
     /// Eye-in-hand field of view in degrees.
     #[arg(long)]
     fov_deg: Option<f64>,
+    /// Rays per pixel side of the rendered cameras: each pixel the mean of an N x N grid (1:
+    /// one ray through the pixel centre).
+    #[arg(long)]
+    render_samples: Option<usize>,
     /// Rendered image size (the crop follows, 4 pixels smaller, unless --crop is given).
     #[arg(long)]
     resolution: Option<usize>,
@@ -226,6 +230,7 @@ impl Options {
             observation,
             proprio,
             fov_deg,
+            render_samples,
             group_order,
             device,
             prediction,

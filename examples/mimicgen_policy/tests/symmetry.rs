@@ -19,7 +19,7 @@ use std::f64::consts::FRAC_PI_2;
 use equi_core::se3::Pose;
 use mimicgen_policy::expert::Expert;
 use mimicgen_policy::render::scene::{finger_band, finger_rows};
-use mimicgen_policy::render::{eye_in_hand_pose, render, CameraConfig, Overlay};
+use mimicgen_policy::render::{eye_in_hand_pose, render, CameraConfig, Overlay, Scratch};
 use mimicgen_policy::sim::{Env, EnvConfig, Level, Task, TaskKind, World};
 use nalgebra::{Vector2, Vector3};
 
@@ -153,15 +153,42 @@ fn rotated_ccw(img: &[u8], n: usize) -> Vec<u8> {
     out
 }
 
-fn view(world: &World, overlay: Overlay) -> Vec<u8> {
-    let cam = CameraConfig { resolution: RES, fov_deg: 130.0 };
-    let (mut rgb, mut inv) = (vec![0; RES * RES * 3], vec![0.0; RES * RES]);
-    render(world, &eye_in_hand_pose(world), &cam, overlay, &mut rgb, &mut inv);
+fn view(world: &World, overlay: Overlay, samples: usize) -> Vec<u8> {
+    let cam = CameraConfig { samples, ..CameraConfig::new(RES, 130.0) };
+    let mut rgb = vec![0; RES * RES * 3];
+    render(world, &eye_in_hand_pose(world), &cam, overlay, &mut rgb, &mut Scratch::default());
     rgb
 }
 
 fn in_finger_band(r: usize, c: usize, band: usize) -> bool {
     finger_rows(RES).contains(&r) && (c < band || c >= RES - band)
+}
+
+/// Checks that turning `world` about the gripper axis rotates its eye-in-hand view (`samples`
+/// rays per pixel side) by a quarter turn; returns whether the view changed.
+fn check_quarter_turn(world: &World, what: &str, samples: usize) -> bool {
+    let turned = turn_about_gripper(world);
+    let (old, new) = (view(world, Overlay::None, samples), view(&turned, Overlay::None, samples));
+    assert_eq!(new, rotated_ccw(&old, RES), "{what} samples {samples}: not a quarter turn");
+    // With the fingers: equal outside the bands (where they sit before and after).
+    let (old_f, new_f) =
+        (view(world, Overlay::Fingers, samples), view(&turned, Overlay::Fingers, samples));
+    let band = finger_band(RES, world.gripper.width);
+    let expect = rotated_ccw(&old_f, RES);
+    for r in 0..RES {
+        for c in 0..RES {
+            let i = 3 * (r * RES + c);
+            let excluded = in_finger_band(r, c, band) || in_finger_band(c, RES - 1 - r, band);
+            if !excluded {
+                assert_eq!(
+                    new_f[i..i + 3],
+                    expect[i..i + 3],
+                    "{what} samples {samples} ({r}, {c})"
+                );
+            }
+        }
+    }
+    new != old
 }
 
 #[test]
@@ -175,33 +202,11 @@ fn turning_the_world_about_the_gripper_axis_rotates_the_image_by_90_degrees() {
         let mut saw_image_change = false;
         while !env.done() {
             if env.steps.is_multiple_of(5) {
-                let turned = turn_about_gripper(&env.world);
-                let (old, new) = (view(&env.world, Overlay::None), view(&turned, Overlay::None));
-                assert_eq!(
-                    new,
-                    rotated_ccw(&old, RES),
-                    "seed {seed} step {}: not a quarter turn",
-                    env.steps
-                );
-                saw_image_change |= new != old;
-                // With the fingers: equal outside the bands (where they sit before and after).
-                let (old_f, new_f) =
-                    (view(&env.world, Overlay::Fingers), view(&turned, Overlay::Fingers));
-                let band = finger_band(RES, env.world.gripper.width);
-                let expect = rotated_ccw(&old_f, RES);
-                for r in 0..RES {
-                    for c in 0..RES {
-                        let i = 3 * (r * RES + c);
-                        let excluded =
-                            in_finger_band(r, c, band) || in_finger_band(c, RES - 1 - r, band);
-                        if !excluded {
-                            assert_eq!(
-                                new_f[i..i + 3],
-                                expect[i..i + 3],
-                                "seed {seed} pixel ({r}, {c})"
-                            );
-                        }
-                    }
+                // One ray per pixel, and 4 x 4: a supersampled pixel is the mean over a sub-pixel
+                // grid symmetric about the optical axis, so the turn still permutes pixels.
+                let what = format!("seed {seed} step {}", env.steps);
+                for samples in [1, 4] {
+                    saw_image_change |= check_quarter_turn(&env.world, &what, samples);
                 }
                 checked += 1;
             }

@@ -12,13 +12,21 @@ use serde::{Deserialize, Serialize};
 use crate::error::{Error, Result};
 use crate::sim::World;
 
-/// Image size and field of view of a camera.
+/// Image size, field of view and supersampling of a camera.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct CameraConfig {
     /// Width and height in pixels (square images).
     pub resolution: usize,
     /// Full field of view across the image (degrees).
     pub fov_deg: f64,
+    /// Rays per pixel along each axis: a pixel is the mean of `samples²` rays on a regular
+    /// sub-pixel grid (1: one ray through its centre). Configurations saved without it read 1.
+    #[serde(default = "one_sample")]
+    pub samples: usize,
+}
+
+fn one_sample() -> usize {
+    1
 }
 
 impl CameraConfig {
@@ -36,7 +44,18 @@ impl CameraConfig {
                 self.fov_deg
             )));
         }
+        if !(1..=MAX_SAMPLES).contains(&self.samples) {
+            return Err(Error::Invalid(format!(
+                "{what} camera: {} samples per pixel side outside 1..={MAX_SAMPLES}",
+                self.samples
+            )));
+        }
         Ok(())
+    }
+
+    /// A camera of `resolution` pixels and `fov_deg` degrees, one ray per pixel.
+    pub fn new(resolution: usize, fov_deg: f64) -> Self {
+        Self { resolution, fov_deg, samples: 1 }
     }
 
     /// Focal length in pixels.
@@ -44,6 +63,9 @@ impl CameraConfig {
         self.resolution as f64 / 2.0 / (self.fov_deg.to_radians() / 2.0).tan()
     }
 }
+
+/// The most rays per pixel side [`CameraConfig::validate`] accepts.
+pub const MAX_SAMPLES: usize = 8;
 
 /// Height of the eye-in-hand camera above the TCP, on the approach axis (m).
 ///
@@ -75,4 +97,27 @@ pub fn look_at(eye: Point3<f64>, target: Point3<f64>) -> Pose {
     let m = nalgebra::Matrix3::from_columns(&[x, y, z]);
     let r = UnitQuaternion::from_matrix(&m);
     Pose { iso: nalgebra::Isometry3::from_parts(Translation3::from(eye.coords), r) }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn samples_outside_one_to_eight_are_refused_and_older_configs_read_one() {
+        for (samples, ok) in [(0, false), (1, true), (8, true), (9, false)] {
+            let cam = CameraConfig { samples, ..CameraConfig::new(40, 90.0) };
+            let got = cam.validate("eye-in-hand");
+            assert_eq!(got.is_ok(), ok, "{samples}: {got:?}");
+            if let Err(e) = got {
+                assert!(
+                    e.to_string().contains(&format!("{samples} samples per pixel side")),
+                    "{e}"
+                );
+            }
+        }
+        let old: CameraConfig =
+            serde_json::from_str(r#"{"resolution": 40, "fov_deg": 90.0}"#).unwrap();
+        assert_eq!(old, CameraConfig::new(40, 90.0));
+    }
 }

@@ -6,18 +6,12 @@ pub mod raster;
 pub mod scene;
 
 pub use camera::{external_pose, eye_in_hand_pose, CameraConfig};
-pub use scene::{render, Overlay};
+pub use scene::{render, Overlay, Scratch};
 
 use crate::sim::World;
 
 /// Renders the eye-in-hand view (fingers at the image edges) into `rgb` (`n x n x 3`).
-pub fn render_in_hand(
-    world: &World,
-    config: &CameraConfig,
-    rgb: &mut [u8],
-    scratch: &mut Vec<f64>,
-) {
-    scratch.resize(config.resolution * config.resolution, 0.0);
+pub fn render_in_hand(world: &World, config: &CameraConfig, rgb: &mut [u8], scratch: &mut Scratch) {
     render(world, &eye_in_hand_pose(world), config, Overlay::Fingers, rgb, scratch);
 }
 
@@ -26,8 +20,7 @@ pub fn render_external(
     world: &World,
     config: &CameraConfig,
     rgb: &mut [u8],
-    scratch: &mut Vec<f64>,
+    scratch: &mut Scratch,
 ) {
-    scratch.resize(config.resolution * config.resolution, 0.0);
     render(world, &external_pose(), config, Overlay::Gripper, rgb, scratch);
 }

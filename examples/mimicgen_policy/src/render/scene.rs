@@ -45,23 +45,51 @@ fn shade(c: [u8; 3], s: f64) -> [u8; 3] {
     c.map(|v| (v as f64 * s).round().min(255.0) as u8)
 }
 
+/// Buffers a render reuses from call to call: the supersampled colour and the inverse depth.
+#[derive(Clone, Debug, Default)]
+pub struct Scratch {
+    rgb: Vec<u8>,
+    inv_depth: Vec<f64>,
+}
+
 /// Renders `world` seen from `camera` (pose of the OpenCV camera frame in the world) into
-/// `rgb` (`n x n x 3`, HWC); `inv_depth` is scratch of `n x n`.
+/// `rgb` (`n x n x 3`, HWC, `n = config.resolution`).
+///
+/// With `s = config.samples` the scene is drawn at `sn x sn` (focal length `s f`) and each
+/// `s x s` block averaged into one pixel: the sub-pixel grid is symmetric about the optical
+/// axis, so a quarter turn about it still permutes the pixels exactly. The fingers are drawn
+/// afterwards at `n x n`.
 pub fn render(
     world: &World,
     camera: &Pose,
     config: &CameraConfig,
     overlay: Overlay,
     rgb: &mut [u8],
-    inv_depth: &mut [f64],
+    scratch: &mut Scratch,
 ) {
     let n = config.resolution;
     assert_eq!(rgb.len(), n * n * 3, "render: rgb buffer of {} bytes for {n}x{n}", rgb.len());
-    assert_eq!(inv_depth.len(), n * n, "render: depth buffer of {} for {n}x{n}", inv_depth.len());
-    let f = config.focal();
-    draw_table(world, camera, n, f, rgb, inv_depth);
+    let s = config.samples.max(1);
+    let big = n * s;
+    let f = config.focal() * s as f64;
+    scratch.inv_depth.resize(big * big, 0.0);
+    if s == 1 {
+        draw_scene(world, camera, overlay, Raster { n, f, rgb, inv_depth: &mut scratch.inv_depth });
+    } else {
+        scratch.rgb.resize(big * big * 3, 0);
+        let raster = Raster { n: big, f, rgb: &mut scratch.rgb, inv_depth: &mut scratch.inv_depth };
+        draw_scene(world, camera, overlay, raster);
+        box_average(&scratch.rgb, s, n, rgb);
+    }
+    if overlay == Overlay::Fingers {
+        draw_fingers(n, world.gripper.width, rgb);
+    }
+}
+
+/// Table, cubes and (external view) the gripper into `raster`.
+fn draw_scene(world: &World, camera: &Pose, overlay: Overlay, mut raster: Raster<'_>) {
+    draw_table(world, camera, &mut raster);
     let to_cam = camera.iso.inverse();
-    let mut raster = Raster { n, f, rgb, inv_depth };
     let mut boxes: Vec<Cuboid> = world
         .cubes
         .iter()
@@ -78,8 +106,27 @@ pub fn render(
     for b in &boxes {
         draw_cuboid(&mut raster, &to_cam, b);
     }
-    if overlay == Overlay::Fingers {
-        draw_fingers(n, world.gripper.width, rgb);
+}
+
+/// `out[r][c]` = the rounded mean of the `s x s` block of `big` (`sn x sn x 3`) at `(sr, sc)`.
+fn box_average(big: &[u8], s: usize, n: usize, out: &mut [u8]) {
+    let (side, count) = (n * s, (s * s) as u32);
+    for row in 0..n {
+        for col in 0..n {
+            let mut sum = [0u32; 3];
+            for r in row * s..row * s + s {
+                for c in col * s..col * s + s {
+                    let i = 3 * (r * side + c);
+                    for (acc, &v) in sum.iter_mut().zip(&big[i..i + 3]) {
+                        *acc += v as u32;
+                    }
+                }
+            }
+            let o = 3 * (row * n + col);
+            for (dst, acc) in out[o..o + 3].iter_mut().zip(sum) {
+                *dst = ((acc + count / 2) / count) as u8;
+            }
+        }
     }
 }
 
@@ -106,7 +153,9 @@ fn draw_fingers(n: usize, width: f64, rgb: &mut [u8]) {
 
 /// Table (checker texture in the table frame), floor beyond it, sky above the horizon; one
 /// ray-plane intersection per pixel.
-fn draw_table(world: &World, camera: &Pose, n: usize, f: f64, rgb: &mut [u8], inv: &mut [f64]) {
+fn draw_table(world: &World, camera: &Pose, raster: &mut Raster<'_>) {
+    let (n, f) = (raster.n, raster.f);
+    let (rgb, inv) = (&mut *raster.rgb, &mut *raster.inv_depth);
     let r = camera.iso.rotation.to_rotation_matrix();
     let o = camera.iso.translation.vector;
     let h = n as f64 / 2.0;
@@ -215,4 +264,81 @@ fn gripper_boxes(world: &World) -> Vec<Cuboid> {
             color: [120, 120, 130],
         },
     ]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::render::eye_in_hand_pose;
+    use crate::sim::{Level, Task, TaskKind};
+
+    const N: usize = 40;
+
+    /// The red cube alone, `dx` metres along world x from below the gripper (yaw 0).
+    fn world(dx: f64) -> World {
+        let mut w = Task { kind: TaskKind::Stack, level: Level::D1 }.spawn(0);
+        w.gripper.yaw = 0.0;
+        w.cubes.truncate(1);
+        w.cubes[0].yaw = 0.3;
+        w.cubes[0].pos.x = w.gripper.pos.x + 0.01 + dx;
+        w.cubes[0].pos.y = w.gripper.pos.y - 0.02;
+        w
+    }
+
+    /// Image columns of red (weight `R - G` above the table's 34), and their mean.
+    fn red_centroid(world: &World, samples: usize) -> f64 {
+        let cam = CameraConfig { samples, ..CameraConfig::new(N, 90.0) };
+        let mut rgb = vec![0; N * N * 3];
+        let pose = eye_in_hand_pose(world);
+        render(world, &pose, &cam, Overlay::None, &mut rgb, &mut Scratch::default());
+        let (mut sum, mut total) = (0.0, 0.0);
+        for (i, px) in rgb.chunks(3).enumerate() {
+            let w = (px[0] as f64 - px[1] as f64 - 34.0).max(0.0);
+            sum += w * (i % N) as f64;
+            total += w;
+        }
+        assert!(total > 0.0, "the cube is in view");
+        sum / total
+    }
+
+    #[test]
+    fn supersampling_shows_a_quarter_pixel_shift_that_one_ray_per_pixel_rounds_away() {
+        let w = world(0.0);
+        let cam = CameraConfig::new(N, 90.0);
+        let depth = eye_in_hand_pose(&w).position()[2] - w.cubes[0].top();
+        let quarter = 0.25 * depth / cam.focal();
+        let shifts = |samples| {
+            let base = red_centroid(&world(0.0), samples);
+            (1..=3).map(move |k| red_centroid(&world(k as f64 * quarter), samples) - base)
+        };
+        // 4 x 4 rays: each quarter pixel moves the red coverage by a quarter pixel.
+        for (k, shift) in shifts(4).enumerate() {
+            let want = 0.25 * (k + 1) as f64;
+            assert!((shift - want).abs() < 0.06, "4x4: shift {shift} for {want} px");
+        }
+        // One ray: the image moves in whole-pixel steps at the cube's edges only.
+        let coarse: Vec<f64> = shifts(1).collect();
+        assert!(coarse.iter().any(|s| (s - 0.25).abs() > 0.1), "1x1 shifts {coarse:?}");
+    }
+
+    #[test]
+    fn one_sample_per_side_is_the_plain_render_and_uniform_blocks_average_to_themselves() {
+        let w = world(0.0);
+        let pose = eye_in_hand_pose(&w);
+        let mut a = vec![0; N * N * 3];
+        let mut b = vec![0; N * N * 3];
+        let mut scratch = Scratch::default();
+        render(&w, &pose, &CameraConfig::new(N, 90.0), Overlay::Fingers, &mut a, &mut scratch);
+        // The same scratch, reused at another size and back, leaves no trace.
+        let big = CameraConfig { samples: 3, ..CameraConfig::new(N, 90.0) };
+        render(&w, &pose, &big, Overlay::Fingers, &mut b, &mut scratch);
+        assert_ne!(a, b);
+        render(&w, &pose, &CameraConfig::new(N, 90.0), Overlay::Fingers, &mut b, &mut scratch);
+        assert_eq!(a, b);
+        let mut out = vec![0; 3];
+        box_average(&[7, 8, 9].repeat(9), 3, 1, &mut out);
+        assert_eq!(out, [7, 8, 9]);
+        box_average(&[0, 0, 0, 0, 0, 0, 0, 0, 0, 255, 255, 1], 2, 1, &mut out);
+        assert_eq!(out, [64, 64, 0]);
+    }
 }

@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 
 use super::task::Task;
 use super::world::{GraspMiss, World};
-use crate::render::{render_external, render_in_hand, CameraConfig};
+use crate::render::{render_external, render_in_hand, CameraConfig, Scratch};
 
 /// The task and the cameras of an environment.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -25,8 +25,8 @@ impl EnvConfig {
     pub fn new(task: Task, resolution: usize) -> Self {
         Self {
             task,
-            in_hand: CameraConfig { resolution, fov_deg: 90.0 },
-            external: Some(CameraConfig { resolution, fov_deg: 60.0 }),
+            in_hand: CameraConfig::new(resolution, 90.0),
+            external: Some(CameraConfig::new(resolution, 60.0)),
         }
     }
 }
@@ -90,7 +90,7 @@ pub struct Env {
     pub releases: Vec<Release>,
     /// Where and at which step the held cube was grasped.
     picked: Option<(nalgebra::Vector2<f64>, usize)>,
-    scratch: Vec<f64>,
+    scratch: Scratch,
 }
 
 impl Env {
@@ -106,7 +106,7 @@ impl Env {
             picks: vec![],
             releases: vec![],
             picked: None,
-            scratch: vec![],
+            scratch: Scratch::default(),
         }
     }
 

@@ -1,13 +1,13 @@
 //! The built-in simulator: one control step of 50 parallel Stack D1 environments (expert
-//! action, physics, 84x84 eye-in-hand and external renders), one 84x84 eye-in-hand frame, and
-//! generating 100 Stack D1 demonstrations.
+//! action, physics, 84x84 eye-in-hand and external renders), one 84x84 eye-in-hand frame (one
+//! ray and 4 x 4 rays per pixel), and generating 100 Stack D1 demonstrations.
 
 use std::time::Duration;
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use mimicgen_policy::dataset::generate::generate;
 use mimicgen_policy::expert::Expert;
-use mimicgen_policy::render::render_in_hand;
+use mimicgen_policy::render::{render_in_hand, CameraConfig, Scratch};
 use mimicgen_policy::sim::{EnvConfig, Level, Task, TaskKind, VecEnv};
 
 fn bench(c: &mut Criterion) {
@@ -37,9 +37,13 @@ fn bench(c: &mut Criterion) {
         })
     });
     let env = &VecEnv::new(config, [3]).envs[0];
-    let (mut rgb, mut scratch) = (vec![0u8; 84 * 84 * 3], vec![]);
+    let (mut rgb, mut scratch) = (vec![0u8; 84 * 84 * 3], Scratch::default());
     c.bench_function("render_in_hand_84", |b| {
         b.iter(|| render_in_hand(&env.world, &config.in_hand, &mut rgb, &mut scratch))
+    });
+    let supersampled = CameraConfig { samples: 4, ..config.in_hand };
+    c.bench_function("render_in_hand_84_4x4_rays", |b| {
+        b.iter(|| render_in_hand(&env.world, &supersampled, &mut rgb, &mut scratch))
     });
     let mut slow = c.benchmark_group("generate");
     slow.sample_size(10).measurement_time(Duration::from_secs(20));

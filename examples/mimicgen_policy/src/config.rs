@@ -193,7 +193,7 @@ pub struct RunConfig {
     pub fov_deg: f64,
     /// Rays per pixel side of the rendered cameras (1: one ray through each pixel centre; `s`:
     /// each pixel the mean of an `s x s` sub-pixel grid). Older configurations read 1.
-    #[serde(default = "one")]
+    #[serde(default = "crate::render::camera::one_sample")]
     pub render_samples: usize,
     /// Predicted steps.
     pub horizon: usize,
@@ -239,10 +239,6 @@ pub struct RunConfig {
     /// torchvision ResNet weights (`resnet18-f37072fd.pth`) for the pretrained encoders.
     #[serde(default)]
     pub pretrained: Option<std::path::PathBuf>,
-}
-
-fn one() -> usize {
-    1
 }
 
 impl RunConfig {

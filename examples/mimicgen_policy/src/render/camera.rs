@@ -25,7 +25,8 @@ pub struct CameraConfig {
     pub samples: usize,
 }
 
-fn one_sample() -> usize {
+/// One ray per pixel: the serde default of every field that counts samples.
+pub(crate) fn one_sample() -> usize {
     1
 }
 

@@ -322,7 +322,7 @@ mod tests {
     }
 
     #[test]
-    fn one_sample_per_side_is_the_plain_render_and_uniform_blocks_average_to_themselves() {
+    fn a_reused_scratch_leaves_no_trace_and_blocks_average_with_rounding() {
         let w = world(0.0);
         let pose = eye_in_hand_pose(&w);
         let mut a = vec![0; N * N * 3];

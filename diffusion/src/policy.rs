@@ -8,7 +8,7 @@
 
 use burn::config::Config;
 use burn::module::Module;
-use burn::tensor::{Distribution, Tensor};
+use burn::tensor::{Device, Distribution, Tensor};
 use equi_core::se3::{ActionRepresentation, Pose, ACTION_DIM};
 use equi_nn::encoder::ImageEncoder;
 
@@ -230,10 +230,39 @@ impl<E: ImageEncoder + Module> DiffusionPolicy<E> {
 
     /// The denoising loss (MSE to the noise, or to the clean actions for sample prediction)
     /// at random timesteps; `actions: [B, horizon, A]` in the policy's action representation.
+    /// The same as [`draw_noise`](Self::draw_noise) then [`loss_with`](Self::loss_with).
     pub fn compute_loss(
         &self,
         obs: &ObservationBatch,
         actions: Tensor<3>,
+    ) -> crate::Result<Tensor<1>> {
+        let (noise, timesteps) = self.draw_noise(actions.dims()[0], &actions.device());
+        self.loss_with(obs, actions, noise, &timesteps)
+    }
+
+    /// The training draws of a batch of `b` from `device`'s generator: noise
+    /// `[b, horizon, A] ~ N(0, 1)`, then one timestep per sample, uniform in `0..T`.
+    pub fn draw_noise(&self, b: usize, device: &Device) -> (Tensor<3>, Vec<usize>) {
+        let shape = [b, self.horizon, self.action_dim];
+        let noise = Tensor::<3>::random(shape, Distribution::Normal(0.0, 1.0), device);
+        let steps = self.scheduler.config().num_train_timesteps;
+        let draws: Vec<f32> =
+            Tensor::<1>::random([b], Distribution::Uniform(0.0, steps as f64), device)
+                .into_data()
+                .try_to_vec()
+                .expect("floats");
+        (noise, draws.iter().map(|&v| (v as usize).min(steps - 1)).collect())
+    }
+
+    /// The denoising loss with given draws: `mean((unet(add_noise(x0, noise, t)) - target)^2)`
+    /// over `[B, horizon, A]`, the target being `noise` or `x0`; `noise: [B, horizon, A]`,
+    /// `timesteps: [B]`.
+    pub fn loss_with(
+        &self,
+        obs: &ObservationBatch,
+        actions: Tensor<3>,
+        noise: Tensor<3>,
+        timesteps: &[usize],
     ) -> crate::Result<Tensor<1>> {
         let [b, t, a] = actions.dims();
         if t != self.horizon || a != self.action_dim {
@@ -247,20 +276,22 @@ impl<E: ImageEncoder + Module> DiffusionPolicy<E> {
                 ),
             ));
         }
+        if noise.dims() != [b, t, a] || timesteps.len() != b {
+            return Err(shape_err(
+                "DiffusionPolicy noise",
+                format!(
+                    "noise {:?} and {} timesteps for actions {:?}",
+                    noise.dims(),
+                    timesteps.len(),
+                    [b, t, a]
+                ),
+            ));
+        }
         check_finite("DiffusionPolicy actions", &actions)?;
         let cond = self.global_condition(obs)?;
-        let device = actions.device();
         let x0 = self.action_normalizer.normalize(actions)?;
-        let noise = Tensor::<3>::random([b, t, a], Distribution::Normal(0.0, 1.0), &device);
-        let steps = self.scheduler.config().num_train_timesteps;
-        let draws: Vec<f32> =
-            Tensor::<1>::random([b], Distribution::Uniform(0.0, steps as f64), &device)
-                .into_data()
-                .try_to_vec()
-                .expect("floats");
-        let ts: Vec<usize> = draws.iter().map(|&v| (v as usize).min(steps - 1)).collect();
-        let noisy = self.scheduler.add_noise(x0.clone(), noise.clone(), &ts)?;
-        let tf: Vec<f32> = ts.iter().map(|&t| t as f32).collect();
+        let noisy = self.scheduler.add_noise(x0.clone(), noise.clone(), timesteps)?;
+        let tf: Vec<f32> = timesteps.iter().map(|&t| t as f32).collect();
         let pred = self.unet.forward(noisy, &tf, Some(cond))?;
         let target = match self.scheduler.config().prediction_type {
             PredictionType::Epsilon => noise,

@@ -19,6 +19,7 @@ use burn::module::{Module, ModuleDisplay, ModuleVisitor, Param};
 use burn::optim::{AdamWConfig, GradientsParams};
 use burn::tensor::{Device, Tensor};
 use equi_nn::encoder::ImageEncoder;
+use rayon::prelude::*;
 
 use crate::ema::{Ema, EmaConfig};
 use crate::error::DiffusionError;
@@ -99,6 +100,7 @@ pub struct Trainer<E: ImageEncoder + Module> {
     config: TrainerConfig,
     device: Device,
     dir: PathBuf,
+    data_parallel: usize,
 }
 
 struct GradNorm<'a> {
@@ -125,6 +127,29 @@ impl ModuleVisitor for Scale<'_> {
         if let Some(g) = self.grads.remove::<D>(p.id) {
             self.grads.register(p.id, g * self.factor);
             self.ids.push(p.id);
+        }
+    }
+}
+
+/// Adds every part's gradient of each visited parameter into `total`.
+struct SumGradients<'a> {
+    total: &'a mut GradientsParams,
+    parts: Vec<GradientsParams>,
+}
+
+impl ModuleVisitor for SumGradients<'_> {
+    fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+        let mut acc = self.total.remove::<D>(p.id);
+        for part in &mut self.parts {
+            if let Some(g) = part.remove::<D>(p.id) {
+                acc = Some(match acc {
+                    Some(a) => a + g,
+                    None => g,
+                });
+            }
+        }
+        if let Some(a) = acc {
+            self.total.register(p.id, a);
         }
     }
 }
@@ -157,22 +182,33 @@ impl<E: ImageEncoder + Module + ModuleDisplay> Trainer<E> {
             .with_weight_decay(config.weight_decay)
             .init();
         let ema = Ema::new(&policy, config.ema.clone());
-        Ok(Self { policy, ema, step: 0, optim, config, device, dir })
+        Ok(Self { policy, ema, step: 0, optim, config, device, dir, data_parallel: 1 })
+    }
+
+    /// Data parallelism on one device (1, the default: none): each step's batch is cut into
+    /// `parts` near-equal parts whose forward and backward passes run on rayon's pool, each on
+    /// a fork of the policy (its own autodiff graph), and their gradients are summed, weighted
+    /// by part size. Noise and timesteps are drawn for the whole batch first, so every sample
+    /// sees the draws it sees with one part; only the order of the gradient sums differs. The
+    /// encoder must not use batch statistics (batch norm would see the parts) or random draws
+    /// in training. A compute setting, not a hyper-parameter: checkpoints do not record it.
+    pub fn with_data_parallel(mut self, parts: usize) -> Self {
+        self.data_parallel = parts.max(1);
+        self
     }
 
     /// One optimisation step; returns the loss.
     pub fn train_step(&mut self, source: &mut impl BatchSource) -> crate::Result<f32> {
         self.device.seed(self.config.seed.wrapping_add(self.step as u64));
         let (obs, actions) = source.batch(self.step, &self.device)?;
-        let loss = self.policy.compute_loss(&obs, actions)?;
-        let value = loss.clone().into_scalar::<f32>();
-        if !value.is_finite() {
-            return Err(DiffusionError::Config {
-                what: "Trainer".into(),
-                reason: format!("loss is {value} at step {}", self.step),
-            });
-        }
-        let mut grads = GradientsParams::from_grads(loss.backward(), &self.policy);
+        let (value, mut grads) = if self.data_parallel > 1 {
+            self.parallel_gradients(&obs, actions)?
+        } else {
+            let loss = self.policy.compute_loss(&obs, actions)?;
+            let value = loss.clone().into_scalar::<f32>();
+            self.check_loss(value)?;
+            (value, GradientsParams::from_grads(loss.backward(), &self.policy))
+        };
         if let Some(max) = self.config.max_grad_norm {
             let mut n = GradNorm { grads: &grads, sum: 0.0 };
             self.policy.visit(&mut n);
@@ -188,6 +224,62 @@ impl<E: ImageEncoder + Module + ModuleDisplay> Trainer<E> {
         self.ema.update(&self.policy);
         self.step += 1;
         Ok(value)
+    }
+
+    fn check_loss(&self, value: f32) -> crate::Result<()> {
+        if value.is_finite() {
+            return Ok(());
+        }
+        Err(DiffusionError::Config {
+            what: "Trainer".into(),
+            reason: format!("loss is {value} at step {}", self.step),
+        })
+    }
+
+    /// The loss and gradients of a batch cut into `data_parallel` parts (see
+    /// [`with_data_parallel`](Self::with_data_parallel)).
+    fn parallel_gradients(
+        &self,
+        obs: &ObservationBatch,
+        actions: Tensor<3>,
+    ) -> crate::Result<(f32, GradientsParams)> {
+        let b = actions.dims()[0];
+        let (noise, timesteps) = self.policy.draw_noise(b, &self.device);
+        let parts = self.data_parallel.min(b);
+        let jobs: Vec<_> = (0..parts)
+            .map(|k| {
+                let (start, len) = (k * b / parts, (k + 1) * b / parts - k * b / parts);
+                let part = |t: Tensor<3>| t.narrow(0, start, len);
+                let obs = ObservationBatch {
+                    images: obs.images.clone().narrow(0, start, len),
+                    proprio: part(obs.proprio.clone()),
+                };
+                let draws = (part(noise.clone()), timesteps[start..start + len].to_vec());
+                let weight = len as f32 / b as f32;
+                (self.policy.clone().fork(&self.device), obs, part(actions.clone()), draws, weight)
+            })
+            .collect();
+        // On rayon's pool, so that the backend's own parallel loops run inside each part.
+        let results: Vec<crate::Result<(f32, GradientsParams)>> = jobs
+            .into_par_iter()
+            .map(|(replica, obs, actions, (noise, timesteps), weight)| {
+                let loss = replica.loss_with(&obs, actions, noise, &timesteps)? * weight;
+                let value = loss.clone().into_scalar::<f32>();
+                Ok((value, GradientsParams::from_grads(loss.backward(), &replica)))
+            })
+            .collect();
+        let mut value = 0.0;
+        let mut parts = Vec::with_capacity(results.len());
+        for r in results {
+            let (v, g) = r?;
+            value += v;
+            parts.push(g);
+        }
+        self.check_loss(value)?;
+        let mut total = parts.remove(0);
+        let mut sum = SumGradients { total: &mut total, parts };
+        self.policy.visit(&mut sum);
+        Ok((value, total))
     }
 
     /// Trains until `until` steps are done (at most `total_steps`), logging every step to

@@ -140,3 +140,58 @@ fn resume_reproduces_an_uninterrupted_run() {
     assert!(e.to_string().contains("model.bpk (another model configuration?)"), "{e}");
     let _ = std::fs::remove_dir_all(&root);
 }
+
+/// Toy's actions, with each sample's proprioception its own value in [-1, 1] (so that a part
+/// given another part's observations would learn something else).
+struct Distinct;
+
+impl BatchSource for Distinct {
+    fn batch(
+        &mut self,
+        step: usize,
+        device: &Device,
+    ) -> diffusion::Result<(ObservationBatch, Tensor<3>)> {
+        let (mut obs, actions) = Toy.batch(step, device)?;
+        let p: Vec<f32> = (0..16).map(|i| ((i * 5 + step) % 16) as f32 / 7.5 - 1.0).collect();
+        obs.proprio = Tensor::from_data(TensorData::new(p, [16, 1, 1]), device);
+        Ok((obs, actions))
+    }
+}
+
+#[test]
+fn data_parallel_parts_train_as_the_whole_batch() {
+    use diffusion::normalizer::{LinearNormalizer, NormalizerMode};
+    let device = Device::flex().autodiff();
+    let root = std::env::temp_dir().join(format!("equi-trainer-dp-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&root);
+    let fit =
+        |lo, hi| LinearNormalizer::fit(&[lo, hi], 1, &[NormalizerMode::Range], &device).unwrap();
+    let init = common::config()
+        .init(common::Blind { features: 1 }, fit(-1.0, 1.0), fit(-1.0, 1.0), &device)
+        .unwrap();
+    let run = |parts: usize| {
+        let dir = root.join(format!("parts-{parts}"));
+        let mut t = Trainer::new(init.clone(), config(), device.clone(), dir)
+            .unwrap()
+            .with_data_parallel(parts);
+        let losses: Vec<f32> = (0..4).map(|_| t.train_step(&mut Distinct).unwrap()).collect();
+        (losses, params(&t.policy))
+    };
+    let (losses, whole) = run(1);
+    // 3 parts of 5, 5 and 6 samples: each part's loss weighs by its size.
+    for parts in [2, 3] {
+        let (l, p) = run(parts);
+        for (a, b) in losses.iter().zip(&l) {
+            assert!((a - b).abs() <= 1e-6 * a.abs().max(1.0), "{parts} parts: loss {b} vs {a}");
+        }
+        let mut checked = 0;
+        for (k, va) in &whole {
+            for (x, y) in va.iter().zip(&p[k]) {
+                assert!((x - y).abs() <= 1e-5, "{parts} parts, {k}: {y} vs {x}");
+                checked += 1;
+            }
+        }
+        assert!(checked > 1000);
+    }
+    let _ = std::fs::remove_dir_all(&root);
+}

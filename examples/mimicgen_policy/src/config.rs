@@ -217,6 +217,10 @@ pub struct RunConfig {
     pub train_timesteps: usize,
     /// Batch size.
     pub batch_size: usize,
+    /// Parts each training batch is cut into, trained on their own threads with their
+    /// gradients summed (data parallelism on one device). Older configurations read 1.
+    #[serde(default = "one_part")]
+    pub data_parallel: usize,
     /// Optimisation steps.
     pub steps: usize,
     /// Peak learning rate.
@@ -239,6 +243,10 @@ pub struct RunConfig {
     /// torchvision ResNet weights (`resnet18-f37072fd.pth`) for the pretrained encoders.
     #[serde(default)]
     pub pretrained: Option<std::path::PathBuf>,
+}
+
+fn one_part() -> usize {
+    1
 }
 
 impl RunConfig {
@@ -271,6 +279,7 @@ impl RunConfig {
                 cnn_width: 16,
                 train_timesteps: 100,
                 batch_size: 16,
+                data_parallel: 2,
                 steps: 4000,
                 lr: 1e-3,
                 warmup_steps: 100,
@@ -294,6 +303,7 @@ impl RunConfig {
                 zero_init_residual: false,
                 cnn_width: 64,
                 batch_size: 64,
+                data_parallel: 1,
                 steps: 50_000,
                 lr: 1e-4,
                 warmup_steps: 500,
@@ -340,6 +350,12 @@ impl RunConfig {
         }
         if self.demos == 0 || self.batch_size == 0 || self.steps == 0 || self.eval_episodes == 0 {
             return bad("demos, batch size, steps and evaluation episodes must all be >= 1".into());
+        }
+        if self.data_parallel == 0 || self.data_parallel > self.batch_size {
+            return bad(format!(
+                "data parallel {} must be in 1..={} (the batch size)",
+                self.data_parallel, self.batch_size
+            ));
         }
         if self.n_obs_steps == 0
             || self.n_action_steps == 0
@@ -442,6 +458,7 @@ mod tests {
         );
         assert_eq!(p.equi_fields, [8, 8, 16, 32, 64, 128]);
         assert_eq!((cpu.zero_init_residual, p.zero_init_residual), (true, false));
+        assert_eq!((cpu.data_parallel, p.data_parallel), (2, 1));
     }
 
     #[test]
@@ -452,6 +469,16 @@ mod tests {
         let mut c = RunConfig::preset(Preset::Cpu);
         c.group_order = 3;
         assert!(c.validate().unwrap_err().to_string().contains("group order 3"));
+        for parts in [0, 17] {
+            let mut c = RunConfig::preset(Preset::Cpu);
+            c.data_parallel = parts;
+            let e = c.validate().unwrap_err().to_string();
+            assert!(e.contains(&format!("data parallel {parts} must be in 1..=16")), "{e}");
+        }
+        let mut old = serde_json::to_value(RunConfig::preset(Preset::Cpu)).unwrap();
+        old.as_object_mut().unwrap().remove("data_parallel");
+        let old: RunConfig = serde_json::from_value(old).unwrap();
+        assert_eq!(old.data_parallel, 1);
         for fields in [vec![2, 2, 4, 8, 16], vec![2, 0, 4, 8, 16, 32]] {
             let mut c = RunConfig::preset(Preset::Cpu);
             c.equi_fields = fields.clone();

@@ -179,6 +179,10 @@ struct Options {
     /// Batch size.
     #[arg(long)]
     batch_size: Option<usize>,
+    /// Threads a training batch is split over (data parallelism: the parts' gradients are
+    /// summed; each sample keeps its noise and timestep).
+    #[arg(long)]
+    data_parallel: Option<usize>,
     /// Evaluation episodes.
     #[arg(long)]
     eval_episodes: Option<usize>,
@@ -239,6 +243,7 @@ impl Options {
             ddim_steps,
             steps,
             batch_size,
+            data_parallel,
             eval_episodes,
             eval_every,
             down_dims,
@@ -503,6 +508,8 @@ mod tests {
             "20",
             "--batch-size",
             "4",
+            "--data-parallel",
+            "3",
             "--eval-episodes",
             "5",
             "--eval-every",
@@ -535,6 +542,7 @@ mod tests {
             (DeviceKind::Ndarray, SamplerKind::Ddpm, 10)
         );
         assert_eq!((c.steps, c.batch_size, c.eval_episodes, c.eval_every), (20, 4, 5, 10));
+        assert_eq!(c.data_parallel, 3);
         assert_eq!(c.down_dims, vec![8, 16]);
         assert_eq!(c.equi_fields, vec![1, 2, 2, 3, 3, 4]);
         assert_eq!((c.horizon, c.n_obs_steps, c.n_action_steps, c.lr), (12, 2, 6, 5e-4));

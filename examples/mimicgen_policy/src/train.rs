@@ -80,7 +80,8 @@ pub fn train(
     )?;
     let (actions, proprio) = batches.normalizer_data()?;
     let policy = policy::build(config, &actions, &proprio, &ad)?;
-    let mut trainer = Trainer::new(policy, trainer_config(config, progress), ad, dir)?;
+    let mut trainer = Trainer::new(policy, trainer_config(config, progress), ad, dir)?
+        .with_data_parallel(config.data_parallel);
     if dir.join("latest").is_file() {
         trainer = trainer.resume()?;
     }

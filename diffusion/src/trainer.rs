@@ -245,7 +245,7 @@ impl<E: ImageEncoder + Module + ModuleDisplay> Trainer<E> {
     ) -> crate::Result<(f32, GradientsParams)> {
         let b = actions.dims()[0];
         let (noise, timesteps) = self.policy.draw_noise(b, &self.device);
-        let parts = self.data_parallel.min(b);
+        let parts = self.data_parallel.min(b).max(1);
         let jobs: Vec<_> = (0..parts)
             .map(|k| {
                 let (start, len) = (k * b / parts, (k + 1) * b / parts - k * b / parts);

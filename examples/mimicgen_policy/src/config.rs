@@ -143,8 +143,8 @@ impl PredictionKind {
 pub enum Preset {
     /// Sized for a 2-core CPU (one observation step, 40 px renders without random crop, a C8
     /// encoder of 2-2-4-8-16-32 regular fields whose residual blocks start as their shortcuts, a
-    /// [64, 128, 256] U-Net predicting the clean actions, 4000 steps of batch 16, DDIM-16 at
-    /// evaluation).
+    /// [64, 128, 256] U-Net predicting the clean actions, 4000 steps of batch 16 trained as two
+    /// data-parallel halves, DDIM-16 at evaluation).
     ///
     /// Batch 16 rather than 32: more optimizer steps per second (Stack D1, seed 0, the expert
     /// that opened at once after an empty closing: 13/50 successes and 48/50 grasps with 2000

@@ -73,6 +73,11 @@ fn bad_input_names_what_differs() {
     let nan = Tensor::<3>::zeros([2, 4, 1], &d) / 0.0;
     let e = p.compute_loss(&obs(2, &d), nan).unwrap_err();
     assert!(e.to_string().contains("NaN"), "{e}");
+    let (noise, ts) = p.draw_noise(3, &d);
+    let e = p.loss_with(&obs(2, &d), Tensor::zeros([2, 4, 1], &d), noise, &ts).unwrap_err();
+    assert!(e.to_string().contains("noise [3, 4, 1] and 3 timesteps for actions [2, 4, 1]"), "{e}");
+    let (noise, ts) = p.draw_noise(2, &d);
+    assert!(p.loss_with(&obs(2, &d), Tensor::zeros([2, 4, 1], &d), noise, &ts[..1]).is_err());
     let actions = LinearNormalizer::fit(&[-1.0, 1.0], 1, &[NormalizerMode::Range], &d).unwrap();
     let proprio = LinearNormalizer::fit(&[0.0, 0.0], 1, &[NormalizerMode::Range], &d).unwrap();
     let e = config()

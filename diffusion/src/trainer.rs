@@ -201,14 +201,7 @@ impl<E: ImageEncoder + Module + ModuleDisplay> Trainer<E> {
     pub fn train_step(&mut self, source: &mut impl BatchSource) -> crate::Result<f32> {
         self.device.seed(self.config.seed.wrapping_add(self.step as u64));
         let (obs, actions) = source.batch(self.step, &self.device)?;
-        let (value, mut grads) = if self.data_parallel > 1 {
-            self.parallel_gradients(&obs, actions)?
-        } else {
-            let loss = self.policy.compute_loss(&obs, actions)?;
-            let value = loss.clone().into_scalar::<f32>();
-            self.check_loss(value)?;
-            (value, GradientsParams::from_grads(loss.backward(), &self.policy))
-        };
+        let (value, mut grads) = self.gradients(&obs, actions)?;
         if let Some(max) = self.config.max_grad_norm {
             let mut n = GradNorm { grads: &grads, sum: 0.0 };
             self.policy.visit(&mut n);
@@ -226,6 +219,13 @@ impl<E: ImageEncoder + Module + ModuleDisplay> Trainer<E> {
         Ok(value)
     }
 
+    /// A fork of the policy with its own autodiff graph; `train()` re-marks every trainable
+    /// parameter as requiring gradients (a fork keeps each tensor's flag, which parameters
+    /// loaded by `resume` do not carry).
+    fn replica(&self) -> DiffusionPolicy<E> {
+        self.policy.clone().fork(&self.device).train()
+    }
+
     fn check_loss(&self, value: f32) -> crate::Result<()> {
         if value.is_finite() {
             return Ok(());
@@ -237,8 +237,8 @@ impl<E: ImageEncoder + Module + ModuleDisplay> Trainer<E> {
     }
 
     /// The loss and gradients of a batch cut into `data_parallel` parts (see
-    /// [`with_data_parallel`](Self::with_data_parallel)).
-    fn parallel_gradients(
+    /// [`with_data_parallel`](Self::with_data_parallel); one part is the whole batch).
+    fn gradients(
         &self,
         obs: &ObservationBatch,
         actions: Tensor<3>,
@@ -256,7 +256,7 @@ impl<E: ImageEncoder + Module + ModuleDisplay> Trainer<E> {
                 };
                 let draws = (part(noise.clone()), timesteps[start..start + len].to_vec());
                 let weight = len as f32 / b as f32;
-                (self.policy.clone().fork(&self.device), obs, part(actions.clone()), draws, weight)
+                (self.replica(), obs, part(actions.clone()), draws, weight)
             })
             .collect();
         // On rayon's pool, so that the backend's own parallel loops run inside each part.

@@ -193,7 +193,7 @@ pub struct RunConfig {
     pub fov_deg: f64,
     /// Rays per pixel side of the rendered cameras (1: one ray through each pixel centre; `s`:
     /// each pixel the mean of an `s x s` sub-pixel grid). Older configurations read 1.
-    #[serde(default = "crate::render::camera::one_sample")]
+    #[serde(default = "crate::render::camera::one")]
     pub render_samples: usize,
     /// Predicted steps.
     pub horizon: usize,
@@ -219,7 +219,7 @@ pub struct RunConfig {
     pub batch_size: usize,
     /// Parts each training batch is cut into, trained on their own threads with their
     /// gradients summed (data parallelism on one device). Older configurations read 1.
-    #[serde(default = "one_part")]
+    #[serde(default = "crate::render::camera::one")]
     pub data_parallel: usize,
     /// Optimisation steps.
     pub steps: usize,
@@ -243,10 +243,6 @@ pub struct RunConfig {
     /// torchvision ResNet weights (`resnet18-f37072fd.pth`) for the pretrained encoders.
     #[serde(default)]
     pub pretrained: Option<std::path::PathBuf>,
-}
-
-fn one_part() -> usize {
-    1
 }
 
 impl RunConfig {

@@ -21,12 +21,13 @@ pub struct CameraConfig {
     pub fov_deg: f64,
     /// Rays per pixel along each axis: a pixel is the mean of `samples²` rays on a regular
     /// sub-pixel grid (1: one ray through its centre). Configurations saved without it read 1.
-    #[serde(default = "one_sample")]
+    #[serde(default = "one")]
     pub samples: usize,
 }
 
-/// One ray per pixel: the serde default of every field that counts samples.
-pub(crate) fn one_sample() -> usize {
+/// 1: the serde default of the counts that older files lack (rays per pixel side, data-parallel
+/// parts).
+pub(crate) fn one() -> usize {
     1
 }
 

@@ -11,6 +11,7 @@ use burn::module::Module;
 use burn::tensor::{Device, Distribution, Tensor};
 use equi_core::se3::{ActionRepresentation, Pose, ACTION_DIM};
 use equi_nn::encoder::ImageEncoder;
+use rayon::prelude::*;
 
 use crate::error::DiffusionError;
 use crate::normalizer::LinearNormalizer;
@@ -74,6 +75,23 @@ pub struct ObservationBatch {
     pub images: Tensor<5>,
     /// `[B, n_obs, P]`.
     pub proprio: Tensor<3>,
+}
+
+impl ObservationBatch {
+    /// The `len` observations from batch index `start` on.
+    pub fn narrow(&self, start: usize, len: usize) -> Self {
+        Self {
+            images: self.images.clone().narrow(0, start, len),
+            proprio: self.proprio.clone().narrow(0, start, len),
+        }
+    }
+}
+
+/// `(start, len)` of `parts` near-equal parts of a batch of `b` (at least one part, at most
+/// `b` when `b > 0`): part `k` starts at `k b / parts`.
+pub fn part_bounds(b: usize, parts: usize) -> impl Iterator<Item = (usize, usize)> {
+    let parts = parts.min(b).max(1);
+    (0..parts).map(move |k| (k * b / parts, (k + 1) * b / parts - k * b / parts))
 }
 
 /// The diffusion policy (see the module docs).
@@ -302,21 +320,66 @@ impl<E: ImageEncoder + Module> DiffusionPolicy<E> {
 
     /// Samples a full horizon of actions `[B, horizon, A]` (unnormalised) with the scheduler's
     /// timesteps; the condition is computed once per chunk.
-    pub fn sample_horizon(&self, obs: &ObservationBatch) -> crate::Result<Tensor<3>> {
+    pub fn sample_horizon(&self, obs: &ObservationBatch) -> crate::Result<Tensor<3>>
+    where
+        E: Sync,
+    {
+        self.sample_horizon_in_parts(obs, 1)
+    }
+
+    /// [`sample_horizon`](Self::sample_horizon) with the batch cut into `parts` near-equal
+    /// parts, encoded and denoised side by side on rayon's pool (data parallelism on one
+    /// device). Every draw is made for the whole batch first, in the order one part makes them
+    /// (`x_T`, then DDPM's noise of each step but the last), so a sample's draws do not depend
+    /// on `parts`.
+    pub fn sample_horizon_in_parts(
+        &self,
+        obs: &ObservationBatch,
+        parts: usize,
+    ) -> crate::Result<Tensor<3>>
+    where
+        E: Sync,
+    {
+        let b = obs.images.dims()[0];
+        let device = obs.images.device();
+        let shape = [b, self.horizon, self.action_dim];
+        let draw = || Tensor::<3>::random(shape, Distribution::Normal(0.0, 1.0), &device);
+        let x = draw();
+        let step_noise: Vec<Tensor<3>> = match &self.ddim {
+            None => self.scheduler.timesteps().iter().filter(|&&t| t > 0).map(|_| draw()).collect(),
+            Some(_) => vec![],
+        };
+        let jobs: Vec<_> = part_bounds(b, parts)
+            .map(|(start, len)| {
+                let noise = step_noise.iter().map(|n| n.clone().narrow(0, start, len)).collect();
+                (obs.narrow(start, len), x.clone().narrow(0, start, len), noise)
+            })
+            .collect();
+        let mut denoised = jobs
+            .into_par_iter()
+            .map(|(obs, x, noise)| self.denoise(&obs, x, noise))
+            .collect::<crate::Result<Vec<_>>>()?;
+        let x = if denoised.len() == 1 { denoised.remove(0) } else { Tensor::cat(denoised, 0) };
+        self.action_normalizer.unnormalize(x)
+    }
+
+    /// Denoises `x_T: [B, horizon, A]` given the observations, with DDPM's per-step noise
+    /// `step_noise` (one `[B, horizon, A]` per step but the last) or DDIM (eta 0).
+    fn denoise(
+        &self,
+        obs: &ObservationBatch,
+        mut x: Tensor<3>,
+        step_noise: Vec<Tensor<3>>,
+    ) -> crate::Result<Tensor<3>> {
         let cond = self.global_condition(obs)?;
-        let b = cond.dims()[0];
-        let device = cond.device();
-        let mut x = Tensor::<3>::random(
-            [b, self.horizon, self.action_dim],
-            Distribution::Normal(0.0, 1.0),
-            &device,
-        );
         match &self.ddim {
             None => {
                 let unet = self.unet.prepare(self.scheduler.timesteps(), Some(cond))?;
+                let mut noise = step_noise.into_iter();
                 for &t in self.scheduler.timesteps() {
                     let pred = unet.forward(x.clone(), t)?;
-                    x = self.scheduler.step(pred, t, x, None)?.prev_sample;
+                    let eps = if t > 0 { noise.next() } else { None };
+                    x = self.scheduler.step(pred, t, x, eps)?.prev_sample;
                 }
             }
             Some(ddim) => {
@@ -327,7 +390,7 @@ impl<E: ImageEncoder + Module> DiffusionPolicy<E> {
                 }
             }
         }
-        self.action_normalizer.unnormalize(x)
+        Ok(x)
     }
 
     /// The executed chunk as absolute `[pos, rot6d, gripper]` actions, `[B, n_action_steps,
@@ -337,8 +400,25 @@ impl<E: ImageEncoder + Module> DiffusionPolicy<E> {
         &self,
         obs: &ObservationBatch,
         currents: &[Pose],
-    ) -> crate::Result<AbsoluteChunk> {
-        self.decode_chunk(self.sample_horizon(obs)?, currents)
+    ) -> crate::Result<AbsoluteChunk>
+    where
+        E: Sync,
+    {
+        self.predict_absolute_in_parts(obs, currents, 1)
+    }
+
+    /// [`predict_absolute`](Self::predict_absolute) sampled in `parts` parts side by side
+    /// (see [`sample_horizon_in_parts`](Self::sample_horizon_in_parts)).
+    pub fn predict_absolute_in_parts(
+        &self,
+        obs: &ObservationBatch,
+        currents: &[Pose],
+        parts: usize,
+    ) -> crate::Result<AbsoluteChunk>
+    where
+        E: Sync,
+    {
+        self.decode_chunk(self.sample_horizon_in_parts(obs, parts)?, currents)
     }
 
     /// A sampled horizon `[B, horizon, 10]` (unnormalised, in the policy's representation)
@@ -384,7 +464,10 @@ impl<E: ImageEncoder + Module> DiffusionPolicy<E> {
     }
 
     /// The executed action chunk `[B, n_action_steps, A]`.
-    pub fn predict_action(&self, obs: &ObservationBatch) -> crate::Result<Tensor<3>> {
+    pub fn predict_action(&self, obs: &ObservationBatch) -> crate::Result<Tensor<3>>
+    where
+        E: Sync,
+    {
         let start = self.n_obs_steps - 1;
         Ok(self.sample_horizon(obs)?.narrow(1, start, self.n_action_steps))
     }

@@ -23,7 +23,7 @@ use rayon::prelude::*;
 
 use crate::ema::{Ema, EmaConfig};
 use crate::error::DiffusionError;
-use crate::policy::{DiffusionPolicy, ObservationBatch};
+use crate::policy::{part_bounds, DiffusionPolicy, ObservationBatch};
 
 /// Training hyper-parameters; defaults are the paper's (DESIGN.md section 7).
 #[derive(Config, Debug)]
@@ -245,15 +245,10 @@ impl<E: ImageEncoder + Module + ModuleDisplay> Trainer<E> {
     ) -> crate::Result<(f32, GradientsParams)> {
         let b = actions.dims()[0];
         let (noise, timesteps) = self.policy.draw_noise(b, &self.device);
-        let parts = self.data_parallel.min(b).max(1);
-        let jobs: Vec<_> = (0..parts)
-            .map(|k| {
-                let (start, len) = (k * b / parts, (k + 1) * b / parts - k * b / parts);
+        let jobs: Vec<_> = part_bounds(b, self.data_parallel)
+            .map(|(start, len)| {
                 let part = |t: Tensor<3>| t.narrow(0, start, len);
-                let obs = ObservationBatch {
-                    images: obs.images.clone().narrow(0, start, len),
-                    proprio: part(obs.proprio.clone()),
-                };
+                let obs = obs.narrow(start, len);
                 let draws = (part(noise.clone()), timesteps[start..start + len].to_vec());
                 let weight = len as f32 / b as f32;
                 (self.replica(), obs, part(actions.clone()), draws, weight)

@@ -91,3 +91,39 @@ fn bad_input_names_what_differs() {
         "{e}"
     );
 }
+
+#[test]
+fn sampling_in_parts_gives_every_sample_the_whole_batchs_draws() {
+    use diffusion::policy::Sampler;
+    let device = Device::flex();
+    let fit = |lo, hi| LinearNormalizer::fit(&[lo, hi], 1, &[NormalizerMode::Range], &device);
+    for sampler in [Sampler::Ddpm, Sampler::Ddim(5)] {
+        let policy = config()
+            .with_sampler(sampler)
+            .init(Blind { features: 1 }, fit(-1.0, 1.0).unwrap(), fit(-1.0, 1.0).unwrap(), &device)
+            .unwrap();
+        // Each sample its own proprioception, so a part conditioned on another part's
+        // observations (or denoising another part's noise) would differ.
+        let b = 7;
+        let proprio: Vec<f32> = (0..b).map(|i| i as f32 / 3.0 - 1.0).collect();
+        let obs = ObservationBatch {
+            images: Tensor::zeros([b, 1, 1, 2, 2], &device),
+            proprio: Tensor::from_data(burn::tensor::TensorData::new(proprio, [b, 1, 1]), &device),
+        };
+        let sample = |parts: usize| -> Vec<f32> {
+            device.seed(5);
+            let x = policy.sample_horizon_in_parts(&obs, parts).unwrap();
+            assert_eq!(x.dims(), [b, 4, 1]);
+            x.into_data().try_to_vec().unwrap()
+        };
+        let whole = sample(1);
+        assert!(whole.iter().any(|&v| (v - whole[0]).abs() > 1e-3), "{sampler:?}: {whole:?}");
+        // 3 parts of 2, 2 and 3 samples; more parts than samples is one part per sample.
+        for parts in [2, 3, 7, 9] {
+            let got = sample(parts);
+            for (i, (a, g)) in whole.iter().zip(&got).enumerate() {
+                assert!((a - g).abs() <= 1e-6, "{sampler:?}, {parts} parts, value {i}: {g} vs {a}");
+            }
+        }
+    }
+}

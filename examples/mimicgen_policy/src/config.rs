@@ -218,7 +218,8 @@ pub struct RunConfig {
     /// Batch size.
     pub batch_size: usize,
     /// Parts each training batch is cut into, trained on their own threads with their
-    /// gradients summed (data parallelism on one device). Older configurations read 1.
+    /// gradients summed, and each evaluation batch, sampled side by side (data parallelism on
+    /// one device). Older configurations read 1.
     #[serde(default = "crate::render::camera::one")]
     pub data_parallel: usize,
     /// Optimisation steps.

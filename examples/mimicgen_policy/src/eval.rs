@@ -166,7 +166,8 @@ pub fn evaluate(
             let start = Instant::now();
             let hs: Vec<&VecDeque<Observation>> = replan.iter().map(|&i| &histories[i]).collect();
             let (batch, currents) = observation_batch(config, &hs, device)?;
-            let chunk = policy.predict_absolute(&batch, &currents)?;
+            let chunk =
+                policy.predict_absolute_in_parts(&batch, &currents, config.data_parallel)?;
             out.calls.push((replan.len(), start.elapsed().as_secs_f64()));
             out.repaired_rotations += chunk.repaired_rotations;
             let flat = chunk.actions;

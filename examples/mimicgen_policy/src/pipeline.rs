@@ -72,7 +72,8 @@ pub fn load_trajectories(
 }
 
 /// Offline metric: the mean position error (m) of the first executed action over (at most 64)
-/// windows of `valid` (actions decoded to absolute poses), and the same error for staying put
+/// windows of `valid` (sampled in one batched call; actions decoded to absolute poses), and the
+/// same error for staying put
 /// (the action equal to the current pose), which a policy that fits its data must beat.
 pub fn offline_action_error(
     policy: &Policy,
@@ -95,17 +96,22 @@ pub fn offline_action_error(
     )?;
     let off = (config.resolution - config.crop) / 2;
     let dist = |a: [f64; 3], b: [f64; 3]| (0..3).map(|j| (a[j] - b[j]).powi(2)).sum::<f64>().sqrt();
-    let (mut err, mut stay, mut count) = (0.0, 0.0, 0);
-    for i in (0..b.len()).step_by((b.len() / 64).max(1)) {
+    let windows: Vec<usize> = (0..b.len()).step_by((b.len() / 64).max(1)).collect();
+    let (obs, _) = b.gather(&windows, &vec![(off, off); windows.len()], device)?;
+    let (mut currents, mut targets) = (vec![], vec![]);
+    for &i in &windows {
         let (k, steps) = b.steps(i);
         let now = steps[config.n_obs_steps - 1];
-        let (obs, _) = b.gather(&[i], &[(off, off)], device)?;
-        let current = valid[k].poses[now];
-        let pred = policy.predict_absolute(&obs, &[current])?.actions;
-        let p = valid[k].actions[now].0.position();
-        err += dist([pred[0] as f64, pred[1] as f64, pred[2] as f64], p);
+        currents.push(valid[k].poses[now]);
+        targets.push(valid[k].actions[now].0.position());
+    }
+    let pred = policy.predict_absolute_in_parts(&obs, &currents, config.data_parallel)?.actions;
+    let (mut err, mut stay, count) = (0.0, 0.0, windows.len());
+    for (w, (current, p)) in
+        pred.chunks_exact(config.n_action_steps * 10).zip(currents.iter().zip(targets))
+    {
+        err += dist([w[0] as f64, w[1] as f64, w[2] as f64], p);
         stay += dist(current.position(), p);
-        count += 1;
     }
     Ok((err / count as f64, stay / count as f64))
 }

@@ -188,4 +188,40 @@ mod tests {
         assert_eq!(pools_for(36), [2, 2, 3, 1]);
         assert_eq!(pools_for(28), [2, 2, 1, 1]);
     }
+
+    /// The preset's policy samples the same chunks with the batch cut into parts (evaluation's
+    /// data parallelism), to the bit in the encoder and within 1e-5 after the U-Net: its
+    /// products take the narrow-matrix kernel or the GEMM by their column count (batch times
+    /// horizon), which sums in another order.
+    #[test]
+    fn the_presets_policy_samples_the_same_chunks_in_parts() {
+        use crate::config::{Preset, RunConfig};
+        use burn::tensor::Distribution;
+        use diffusion::policy::ObservationBatch;
+        let config = RunConfig::preset(Preset::Cpu);
+        let device = Device::flex();
+        device.seed(3);
+        let policy = untrained(&config, &device).unwrap();
+        let (b, s, p) = (5, config.crop, proprio_dim(config.proprio.representation()));
+        let obs = ObservationBatch {
+            images: Tensor::random([b, 1, 3, s, s], Distribution::Uniform(-1.0, 1.0), &device),
+            proprio: Tensor::random([b, 1, p], Distribution::Uniform(-1.0, 1.0), &device),
+        };
+        let values = |t: Tensor<2>| -> Vec<f32> { t.into_data().try_to_vec().unwrap() };
+        let halves = [0..2, 2..5]
+            .map(|r| values(policy.global_condition(&obs.narrow(r.start, r.len())).unwrap()));
+        assert_eq!(halves.concat(), values(policy.global_condition(&obs).unwrap()));
+        let sample = |parts: usize| -> Vec<f32> {
+            device.seed(7);
+            let x = policy.sample_horizon_in_parts(&obs, parts).unwrap();
+            x.into_data().try_to_vec().unwrap()
+        };
+        let whole = sample(1);
+        assert!(whole.iter().any(|&v| (v - whole[0]).abs() > 1e-3));
+        for parts in [2, 3] {
+            for (i, (a, g)) in whole.iter().zip(sample(parts)).enumerate() {
+                assert!((a - g).abs() <= 1e-5, "{parts} parts, value {i}: {g} vs {a}");
+            }
+        }
+    }
 }

@@ -9,10 +9,13 @@
 //!
 //! - [`policy`]: DiffusionPolicy (encoder + proprioception -> U-Net condition; loss; sampling).
 //!
+//! - [`adamw`]: AdamW in one pass per parameter, bit for bit burn's.
+//!
 //! - [`trainer`]: AdamW, warm-up + cosine, EMA, global clipping, progress, metrics, atomic
 //!   checkpoints and exact resume.
 #![warn(missing_docs)]
 
+pub mod adamw;
 pub mod ema;
 pub mod error;
 pub mod normalizer;

@@ -1,8 +1,8 @@
-//! The training loop of a DiffusionPolicy: AdamW with the paper's settings, linear warm-up from
-//! 0 then cosine decay to 0 (Diffusion Policy's `get_scheduler("cosine")`), optional global
-//! gradient-norm clipping (burn's own clipping is per tensor), EMA, a progress bar (step, loss,
-//! learning rate, samples per second), a JSON-lines metrics log, and atomic checkpoints from
-//! which training resumes exactly.
+//! The training loop of a DiffusionPolicy: AdamW ([`FusedAdamW`]) with the paper's settings,
+//! linear warm-up from 0 then cosine decay to 0 (Diffusion Policy's `get_scheduler("cosine")`),
+//! optional global gradient-norm clipping (burn's own clipping is per tensor), EMA, a progress
+//! bar (step, loss, learning rate, samples per second), a JSON-lines metrics log, and atomic
+//! checkpoints from which training resumes exactly.
 //!
 //! Exact resume: every step reseeds the device with `seed + step` before drawing noise and
 //! timesteps, batches come from a [`BatchSource`] indexed by step, and a checkpoint holds the
@@ -16,11 +16,12 @@ use std::time::Instant;
 
 use burn::config::Config;
 use burn::module::{Module, ModuleDisplay, ModuleVisitor, Param};
-use burn::optim::{AdamWConfig, GradientsParams};
+use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor};
 use equi_nn::encoder::ImageEncoder;
 use rayon::prelude::*;
 
+use crate::adamw::FusedAdamW;
 use crate::ema::{Ema, EmaConfig};
 use crate::error::DiffusionError;
 use crate::policy::{part_bounds, DiffusionPolicy, ObservationBatch};
@@ -96,7 +97,7 @@ pub struct Trainer<E: ImageEncoder + Module> {
     pub ema: Ema<DiffusionPolicy<E>>,
     /// Completed optimisation steps.
     pub step: usize,
-    optim: burn::optim::ModuleOptimizer,
+    optim: ModuleOptimizer,
     config: TrainerConfig,
     device: Device,
     dir: PathBuf,
@@ -175,12 +176,12 @@ impl<E: ImageEncoder + Module + ModuleDisplay> Trainer<E> {
         }
         let dir = dir.as_ref().to_path_buf();
         fs::create_dir_all(&dir).map_err(|e| io_err(&format!("creating {}", dir.display()), e))?;
-        let optim = AdamWConfig::new()
-            .with_beta_1(config.beta_1)
-            .with_beta_2(config.beta_2)
-            .with_epsilon(config.epsilon)
-            .with_weight_decay(config.weight_decay)
-            .init();
+        let optim = ModuleOptimizer::from(FusedAdamW::new(
+            config.beta_1,
+            config.beta_2,
+            config.epsilon,
+            config.weight_decay,
+        ));
         let ema = Ema::new(&policy, config.ema.clone());
         Ok(Self { policy, ema, step: 0, optim, config, device, dir, data_parallel: 1 })
     }

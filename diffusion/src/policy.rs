@@ -78,6 +78,22 @@ pub struct ObservationBatch {
 }
 
 impl ObservationBatch {
+    /// The batch size `B`; an error when the images' and the proprioception's differ.
+    pub fn batch_size(&self) -> crate::Result<usize> {
+        let (b, pb) = (self.images.dims()[0], self.proprio.dims()[0]);
+        if b != pb {
+            return Err(shape_err(
+                "DiffusionPolicy observation",
+                format!(
+                    "images {:?} and proprio {:?} have different batch sizes",
+                    self.images.dims(),
+                    self.proprio.dims()
+                ),
+            ));
+        }
+        Ok(b)
+    }
+
     /// The `len` observations from batch index `start` on.
     pub fn narrow(&self, start: usize, len: usize) -> Self {
         Self {
@@ -340,7 +356,7 @@ impl<E: ImageEncoder + Module> DiffusionPolicy<E> {
     where
         E: Sync,
     {
-        let b = obs.images.dims()[0];
+        let b = obs.batch_size()?;
         let device = obs.images.device();
         let shape = [b, self.horizon, self.action_dim];
         let draw = || Tensor::<3>::random(shape, Distribution::Normal(0.0, 1.0), &device);

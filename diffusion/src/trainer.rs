@@ -245,6 +245,12 @@ impl<E: ImageEncoder + Module + ModuleDisplay> Trainer<E> {
         actions: Tensor<3>,
     ) -> crate::Result<(f32, GradientsParams)> {
         let b = actions.dims()[0];
+        if obs.batch_size()? != b {
+            return Err(DiffusionError::Shape {
+                what: "Trainer batch".into(),
+                reason: format!("{} observations for {b} action windows", obs.images.dims()[0]),
+            });
+        }
         let (noise, timesteps) = self.policy.draw_noise(b, &self.device);
         let jobs: Vec<_> = part_bounds(b, self.data_parallel)
             .map(|(start, len)| {

@@ -78,6 +78,17 @@ fn bad_input_names_what_differs() {
     assert!(e.to_string().contains("noise [3, 4, 1] and 3 timesteps for actions [2, 4, 1]"), "{e}");
     let (noise, ts) = p.draw_noise(2, &d);
     assert!(p.loss_with(&obs(2, &d), Tensor::zeros([2, 4, 1], &d), noise, &ts[..1]).is_err());
+    // Sampling in parts cuts the batch: images and proprioception of different batch sizes are
+    // refused by name, with one part or several.
+    let mixed = ObservationBatch { images: obs(3, &d).images, proprio: obs(2, &d).proprio };
+    for parts in [1, 2] {
+        let e = p.sample_horizon_in_parts(&mixed, parts).unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("[3, 1, 1, 2, 2] and proprio [2, 1, 1] have different batch sizes"),
+            "{e}"
+        );
+    }
     let actions = LinearNormalizer::fit(&[-1.0, 1.0], 1, &[NormalizerMode::Range], &d).unwrap();
     let proprio = LinearNormalizer::fit(&[0.0, 0.0], 1, &[NormalizerMode::Range], &d).unwrap();
     let e = config()

@@ -195,3 +195,31 @@ fn data_parallel_parts_train_as_the_whole_batch() {
     }
     let _ = std::fs::remove_dir_all(&root);
 }
+
+/// Toy's actions with one observation fewer than action windows.
+struct Short;
+
+impl BatchSource for Short {
+    fn batch(
+        &mut self,
+        step: usize,
+        device: &Device,
+    ) -> diffusion::Result<(ObservationBatch, Tensor<3>)> {
+        let (_, actions) = Toy.batch(step, device)?;
+        Ok((obs(15, device), actions))
+    }
+}
+
+#[test]
+fn a_batch_with_fewer_observations_than_actions_is_refused() {
+    let device = Device::flex().autodiff();
+    let dir = std::env::temp_dir().join(format!("equi-trainer-short-{}", std::process::id()));
+    for parts in [1, 2] {
+        let mut t = Trainer::new(policy(&device), config(), device.clone(), &dir)
+            .unwrap()
+            .with_data_parallel(parts);
+        let e = t.train_step(&mut Short).unwrap_err();
+        assert!(e.to_string().contains("15 observations for 16 action windows"), "{parts}: {e}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

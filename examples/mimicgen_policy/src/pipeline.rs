@@ -97,6 +97,9 @@ pub fn offline_action_error(
     let off = (config.resolution - config.crop) / 2;
     let dist = |a: [f64; 3], b: [f64; 3]| (0..3).map(|j| (a[j] - b[j]).powi(2)).sum::<f64>().sqrt();
     let windows: Vec<usize> = (0..b.len()).step_by((b.len() / 64).max(1)).collect();
+    if windows.is_empty() {
+        return Ok((f64::NAN, f64::NAN));
+    }
     let (obs, _) = b.gather(&windows, &vec![(off, off); windows.len()], device)?;
     let (mut currents, mut targets) = (vec![], vec![]);
     for &i in &windows {

@@ -361,10 +361,46 @@ impl<E: ImageEncoder + Module> DiffusionPolicy<E> {
         let shape = [b, self.horizon, self.action_dim];
         let draw = || Tensor::<3>::random(shape, Distribution::Normal(0.0, 1.0), &device);
         let x = draw();
-        let step_noise: Vec<Tensor<3>> = match &self.ddim {
-            None => self.scheduler.timesteps().iter().filter(|&&t| t > 0).map(|_| draw()).collect(),
-            Some(_) => vec![],
-        };
+        let step_noise: Vec<Tensor<3>> = (0..self.noised_steps()).map(|_| draw()).collect();
+        self.sample_horizon_from(obs, x, &step_noise, parts)
+    }
+
+    /// DDPM's steps that add noise (every one but the last); 0 for DDIM (eta 0).
+    pub fn noised_steps(&self) -> usize {
+        match &self.ddim {
+            None => self.scheduler.timesteps().iter().filter(|&&t| t > 0).count(),
+            Some(_) => 0,
+        }
+    }
+
+    /// [`sample_horizon_in_parts`](Self::sample_horizon_in_parts) from given draws: `x_T:
+    /// [B, horizon, A]` and [`noised_steps`](Self::noised_steps) noises of the same shape.
+    pub fn sample_horizon_from(
+        &self,
+        obs: &ObservationBatch,
+        x: Tensor<3>,
+        step_noise: &[Tensor<3>],
+        parts: usize,
+    ) -> crate::Result<Tensor<3>>
+    where
+        E: Sync,
+    {
+        let b = obs.batch_size()?;
+        let shape = [b, self.horizon, self.action_dim];
+        if x.dims() != shape
+            || step_noise.len() != self.noised_steps()
+            || step_noise.iter().any(|n| n.dims() != shape)
+        {
+            return Err(shape_err(
+                "DiffusionPolicy sampling",
+                format!(
+                    "x_T {:?} and {} step noises for {shape:?} and {} noised steps",
+                    x.dims(),
+                    step_noise.len(),
+                    self.noised_steps()
+                ),
+            ));
+        }
         let jobs: Vec<_> = part_bounds(b, parts)
             .map(|(start, len)| {
                 let noise = step_noise.iter().map(|n| n.clone().narrow(0, start, len)).collect();

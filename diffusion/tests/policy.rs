@@ -13,8 +13,13 @@ use common::{config, obs, policy, Blind};
 
 const STEPS: usize = 400;
 
+/// The tests of this file draw from flex's one generator (weights, noise); they take turns, so
+/// that each one's draws follow its own seed.
+static GENERATOR: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 #[test]
 fn learns_both_modes_of_a_bimodal_action() {
+    let _turn = GENERATOR.lock().unwrap_or_else(|e| e.into_inner());
     let device = Device::flex().autodiff();
     device.seed(11);
     let mut policy = policy(&device);
@@ -60,6 +65,7 @@ fn check_modes(name: &str, policy: &diffusion::policy::DiffusionPolicy<common::B
 
 #[test]
 fn bad_input_names_what_differs() {
+    let _turn = GENERATOR.lock().unwrap_or_else(|e| e.into_inner());
     let d = Device::flex();
     let p = policy(&d);
     let e = p.compute_loss(&obs(2, &d), Tensor::zeros([2, 3, 1], &d)).unwrap_err();
@@ -81,6 +87,8 @@ fn bad_input_names_what_differs() {
     // Sampling in parts cuts the batch: images and proprioception of different batch sizes are
     // refused by name, with one part or several.
     let mixed = ObservationBatch { images: obs(3, &d).images, proprio: obs(2, &d).proprio };
+    let e = p.sample_horizon_from(&obs(2, &d), Tensor::zeros([2, 4, 1], &d), &[], 1).unwrap_err();
+    assert!(e.to_string().contains("0 step noises for [2, 4, 1] and 49 noised steps"), "{e}");
     for parts in [1, 2] {
         let e = p.sample_horizon_in_parts(&mixed, parts).unwrap_err();
         assert!(
@@ -105,6 +113,7 @@ fn bad_input_names_what_differs() {
 
 #[test]
 fn sampling_in_parts_gives_every_sample_the_whole_batchs_draws() {
+    let _turn = GENERATOR.lock().unwrap_or_else(|e| e.into_inner());
     use diffusion::policy::Sampler;
     let device = Device::flex();
     let fit = |lo, hi| LinearNormalizer::fit(&[lo, hi], 1, &[NormalizerMode::Range], &device);
@@ -121,9 +130,17 @@ fn sampling_in_parts_gives_every_sample_the_whole_batchs_draws() {
             images: Tensor::zeros([b, 1, 1, 2, 2], &device),
             proprio: Tensor::from_data(burn::tensor::TensorData::new(proprio, [b, 1, 1]), &device),
         };
+        // Fixed draws, not the device's generator (tests running at once share it).
+        let fixed = |k: usize| {
+            let v: Vec<f32> = (0..b * 4)
+                .map(|i| (((i + 7 * k) as f64 * 0.618).fract() * 4.0 - 2.0) as f32)
+                .collect();
+            Tensor::<3>::from_data(burn::tensor::TensorData::new(v, [b, 4, 1]), &device)
+        };
+        let noise: Vec<Tensor<3>> = (1..=policy.noised_steps()).map(fixed).collect();
+        assert_eq!(noise.len(), if sampler == Sampler::Ddpm { 49 } else { 0 });
         let sample = |parts: usize| -> Vec<f32> {
-            device.seed(5);
-            let x = policy.sample_horizon_in_parts(&obs, parts).unwrap();
+            let x = policy.sample_horizon_from(&obs, fixed(0), &noise, parts).unwrap();
             assert_eq!(x.dims(), [b, 4, 1]);
             x.into_data().try_to_vec().unwrap()
         };

@@ -12,6 +12,10 @@ use diffusion::trainer::{BatchSource, Trainer, TrainerConfig};
 mod common;
 use common::{obs, policy};
 
+/// The trainers of these tests seed and draw from flex's one generator; they take turns, so that
+/// each run's draws follow its own seeds.
+static GENERATOR: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 /// +1 / -1 actions chosen by a hash of the step: the same data on every run.
 struct Toy;
 
@@ -71,6 +75,7 @@ fn learning_rate_warms_up_from_zero_then_decays_to_zero() {
 
 #[test]
 fn resume_reproduces_an_uninterrupted_run() {
+    let _turn = GENERATOR.lock().unwrap_or_else(|e| e.into_inner());
     let device = Device::flex().autodiff();
     let root = std::env::temp_dir().join(format!("equi-trainer-test-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&root);
@@ -160,6 +165,7 @@ impl BatchSource for Distinct {
 
 #[test]
 fn data_parallel_parts_train_as_the_whole_batch() {
+    let _turn = GENERATOR.lock().unwrap_or_else(|e| e.into_inner());
     use diffusion::normalizer::{LinearNormalizer, NormalizerMode};
     let device = Device::flex().autodiff();
     let root = std::env::temp_dir().join(format!("equi-trainer-dp-{}", std::process::id()));
@@ -212,6 +218,7 @@ impl BatchSource for Short {
 
 #[test]
 fn a_batch_with_fewer_observations_than_actions_is_refused() {
+    let _turn = GENERATOR.lock().unwrap_or_else(|e| e.into_inner());
     let device = Device::flex().autodiff();
     let dir = std::env::temp_dir().join(format!("equi-trainer-short-{}", std::process::id()));
     for parts in [1, 2] {

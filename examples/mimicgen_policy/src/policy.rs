@@ -211,9 +211,11 @@ mod tests {
         let halves = [0..2, 2..5]
             .map(|r| values(policy.global_condition(&obs.narrow(r.start, r.len())).unwrap()));
         assert_eq!(halves.concat(), values(policy.global_condition(&obs).unwrap()));
+        // Draws made once (the device's generator is shared by tests running at once).
+        let shape = [b, config.horizon, 10];
+        let x_t = Tensor::<3>::random(shape, Distribution::Normal(0.0, 1.0), &device);
         let sample = |parts: usize| -> Vec<f32> {
-            device.seed(7);
-            let x = policy.sample_horizon_in_parts(&obs, parts).unwrap();
+            let x = policy.sample_horizon_from(&obs, x_t.clone(), &[], parts).unwrap();
             x.into_data().try_to_vec().unwrap()
         };
         let whole = sample(1);

@@ -245,10 +245,11 @@ impl<E: ImageEncoder + Module + ModuleDisplay> Trainer<E> {
         actions: Tensor<3>,
     ) -> crate::Result<(f32, GradientsParams)> {
         let b = actions.dims()[0];
-        if obs.batch_size()? != b {
+        let observations = obs.batch_size()?;
+        if observations != b {
             return Err(DiffusionError::Shape {
                 what: "Trainer batch".into(),
-                reason: format!("{} observations for {b} action windows", obs.images.dims()[0]),
+                reason: format!("{observations} observations for {b} action windows"),
             });
         }
         let (noise, timesteps) = self.policy.draw_noise(b, &self.device);

@@ -189,17 +189,14 @@ mod tests {
         out
     }
 
-    /// Trains a linear layer for `steps` with optimizer `optim` on fixed random data.
+    /// Trains a linear layer with optimizer `optim`, one step per input batch.
     fn train(
         mut optim: ModuleOptimizer,
         mut model: Linear,
-        steps: usize,
-        device: &Device,
+        inputs: &[Tensor<2>],
     ) -> (Linear, ModuleOptimizer) {
-        for k in 0..steps {
-            device.seed(100 + k as u64);
-            let x = Tensor::<2>::random([8, 40], Distribution::Normal(0.0, 1.0), device);
-            let y = model.forward(x).powf_scalar(2.0).mean();
+        for (k, x) in inputs.iter().enumerate() {
+            let y = model.forward(x.clone()).powf_scalar(2.0).mean();
             let grads = GradientsParams::from_grads(y.backward(), &model);
             // Warm-up-like learning rates, and one step at 0.
             let lr = [1e-3, 5e-4, 0.0, 2e-3][k % 4];
@@ -223,14 +220,19 @@ mod tests {
                 .init()
         };
         let fused = || ModuleOptimizer::from(FusedAdamW::new(b1, b2, eps, wd));
-        let (want, burn_state) = train(burn_optim(), model.clone(), 6, &device);
-        let (got, fused_state) = train(fused(), model.clone(), 6, &device);
+        // Drawn once: the device's generator is shared by the tests running at once, so a draw
+        // per run could differ between the runs.
+        let inputs: Vec<Tensor<2>> = (0..6)
+            .map(|_| Tensor::random([8, 40], Distribution::Normal(0.0, 1.0), &device))
+            .collect();
+        let (want, burn_state) = train(burn_optim(), model.clone(), &inputs);
+        let (got, fused_state) = train(fused(), model.clone(), &inputs);
         assert_ne!(bits(&want), bits(&model));
         assert_eq!(bits(&got), bits(&want));
         // The records are burn's: each optimizer goes on from the other's state.
-        let (a, _) = train(fused().load_record(burn_state.to_record()), want.clone(), 3, &device);
-        let (b, _) =
-            train(burn_optim().load_record(fused_state.to_record()), got.clone(), 3, &device);
+        let more = &inputs[..3];
+        let (a, _) = train(fused().load_record(burn_state.to_record()), want.clone(), more);
+        let (b, _) = train(burn_optim().load_record(fused_state.to_record()), got.clone(), more);
         assert_eq!(bits(&a), bits(&b));
         assert!(FusedAdamW::fuses(&model.weight.val().inner().device(), DType::F32));
     }

@@ -15,8 +15,8 @@ use crate::dataset::batches::crop_planes;
 use crate::dataset::sampler::{gripper_state, push_chw, GRIPPER_STATE};
 use crate::error::{Error, Result};
 use crate::policy::Policy;
-use crate::report::summary::{FailedGrasps, Placements};
-use crate::sim::{GraspMiss, Observation, Release, Task, VecEnv};
+use crate::report::summary::{ClosingPlaces, FailedGrasps, Placements};
+use crate::sim::{Closing, Observation, Release, Task, VecEnv};
 
 /// Evaluation episodes use seeds from here on, apart from the demonstrations' seeds.
 pub const EVAL_SEED_OFFSET: u64 = 1_000_000;
@@ -28,8 +28,8 @@ pub struct Rollouts {
     pub successes: Vec<bool>,
     /// Whether each episode grasped a cube at some step.
     pub grasps: Vec<bool>,
-    /// Every episode's closings on a cube that held nothing.
-    pub grasp_misses: Vec<GraspMiss>,
+    /// Every episode's closings on a cube, held or not.
+    pub closings: Vec<Closing>,
     /// Every episode's grasped cubes, in order.
     pub picks: Vec<usize>,
     /// Every episode's releases of a held cube.
@@ -57,7 +57,12 @@ impl Rollouts {
 
     /// The closings on a cube that held nothing, counted by failed test.
     pub fn failed_grasps(&self) -> FailedGrasps {
-        FailedGrasps::count(&self.grasp_misses)
+        FailedGrasps::count(&self.closings)
+    }
+
+    /// Where the closings held a cube or missed it off centre.
+    pub fn closing_places(&self) -> ClosingPlaces {
+        ClosingPlaces::of(&self.closings)
     }
 
     /// Releases on and beside their targets, and grasps of cubes `task` does not move.
@@ -194,7 +199,7 @@ pub fn evaluate(
     }
     out.successes = envs.envs.iter().map(|e| e.success).collect();
     out.grasps = envs.envs.iter().map(|e| e.grasped).collect();
-    out.grasp_misses = envs.envs.iter().flat_map(|e| e.grasp_misses.iter().copied()).collect();
+    out.closings = envs.envs.iter().flat_map(|e| e.closings.iter().copied()).collect();
     out.picks = envs.envs.iter().flat_map(|e| e.picks.iter().copied()).collect();
     out.releases = envs.envs.iter().flat_map(|e| e.releases.iter().copied()).collect();
     out.lengths = envs.envs.iter().map(|e| e.steps).collect();

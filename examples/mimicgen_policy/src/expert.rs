@@ -381,10 +381,10 @@ mod tests {
                     env.step(&expert.executed(), grip);
                 }
                 assert!(env.success, "{kind} seed {seed}: failed");
-                if !env.grasp_misses.is_empty() {
+                if env.closings.iter().any(|c| c.miss.is_some()) {
                     missed += 1;
                     // One closing that held nothing, then the retry's closing.
-                    assert_eq!(closings, 2, "{kind} seed {seed}: {:?}", env.grasp_misses);
+                    assert_eq!(closings, 2, "{kind} seed {seed}: {:?}", env.closings);
                     // It opens only once risen, closed, to the alignment height: the empty
                     // fingers show before the demonstration departs from a lift.
                     let [(dz, width)] = openings_while_empty[..] else {

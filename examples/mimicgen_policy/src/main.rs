@@ -10,10 +10,11 @@ use mimicgen_policy::config::{
     ActionKind, DeviceKind, EncoderKind, ObservationKind, PredictionKind, Preset, ProprioKind,
     RunConfig, SamplerKind,
 };
-use mimicgen_policy::dataset::generate::expert_success_rate;
+use mimicgen_policy::dataset::generate::expert_outcomes;
 use mimicgen_policy::dataset::{hdf5, ActionFormat, ArrayData};
 use mimicgen_policy::error::{Error, Result};
 use mimicgen_policy::pipeline;
+use mimicgen_policy::report::summary::ClosingPlaces;
 use mimicgen_policy::sim::{EnvConfig, Level, Task, TaskKind};
 
 #[derive(Parser)]
@@ -325,13 +326,19 @@ fn inspect(path: &Path) -> Result<()> {
 fn experts(episodes: u64) {
     println!("scripted expert success over {episodes} seeded episodes");
     println!("| task | D0 | D1 |\n|---|---|---|");
+    let mut places = vec![];
     for kind in [TaskKind::Lift, TaskKind::Stack, TaskKind::StackThree] {
-        let rate = |level| {
-            let (ok, n) =
-                expert_success_rate(EnvConfig::new(Task { kind, level }, 84), 0..episodes);
-            format!("{ok}/{n} ({:.1}%)", 100.0 * ok as f64 / n as f64)
+        let mut rate = |level| {
+            let task = Task { kind, level };
+            let (ok, closings) = expert_outcomes(EnvConfig::new(task, 84), 0..episodes);
+            places.push((task, ClosingPlaces::of(&closings)));
+            format!("{ok}/{episodes} ({:.1}%)", 100.0 * ok as f64 / episodes as f64)
         };
         println!("| {kind} | {} | {} |", rate(Level::D0), rate(Level::D1));
+    }
+    println!("\nwhere the fingers closed (median cube offset, TCP travel in that step):");
+    for (task, p) in places {
+        println!("- {task}: {p}");
     }
 }
 
@@ -398,7 +405,7 @@ fn main_result(cli: Cli) -> Result<()> {
             let (lo, hi) =
                 mimicgen_policy::report::summary::wilson_95(r.success_count(), r.successes.len());
             println!(
-                "{} on {} ({}, {sampler}, {} steps per chunk): success {}/{} ({:.1}%, 95% CI [{:.1}, {:.1}]), grasped a cube {}/{}, closings on a cube that held nothing {}, {}, chunk latency {:.1} ms",
+                "{} on {} ({}, {sampler}, {} steps per chunk): success {}/{} ({:.1}%, 95% CI [{:.1}, {:.1}]), grasped a cube {}/{}, closings on a cube that held nothing {}, where the fingers closed: {}, {}, chunk latency {:.1} ms",
                 config.method(),
                 config.task,
                 ckpt.display(),
@@ -411,6 +418,7 @@ fn main_result(cli: Cli) -> Result<()> {
                 r.grasp_count(),
                 r.successes.len(),
                 r.failed_grasps(),
+                r.closing_places(),
                 r.placements(&config.task),
                 1000.0 * latency
             );

@@ -286,6 +286,7 @@ fn summarise(
         successes: r.success_count(),
         grasped: r.grasp_count(),
         failed_grasps: r.failed_grasps(),
+        closing_places: r.closing_places(),
         placements: r.placements(&config.task),
         episodes: r.successes.len(),
         mean_episode_length: r.lengths.iter().sum::<usize>() as f64 / r.lengths.len().max(1) as f64,

@@ -7,7 +7,7 @@ use rayon::prelude::*;
 use super::demo::{keys, Array, Dataset, Demo};
 use super::trajectory::builtin_env_args;
 use crate::expert::Expert;
-use crate::sim::{Env, EnvConfig};
+use crate::sim::{Closing, Env, EnvConfig};
 
 /// Per observation key: shape of one step, and the bytes or floats of every step.
 type Rows<'a> = BTreeMap<&'a str, (Vec<usize>, Vec<u8>, Vec<f64>)>;
@@ -21,6 +21,8 @@ pub struct Episode {
     pub demo: Demo,
     /// Whether the task succeeded before the step limit.
     pub success: bool,
+    /// The closings on a cube before the episode ended.
+    pub closings: Vec<Closing>,
 }
 
 /// Runs the [perturbed](Expert::perturbed) expert on episode `seed`; records its clean actions,
@@ -80,7 +82,7 @@ pub fn expert_episode(config: EnvConfig, seed: u64, record: bool) -> Episode {
         obs,
         states: record.then(|| Array::f64(vec![n, state_dim], states)),
     };
-    Episode { demo, success: env.success }
+    Episode { demo, success: env.success, closings: env.closings }
 }
 
 fn push_u8<'a>(rows: &mut Rows<'a>, key: &'a str, shape: &[usize], v: &[u8]) {
@@ -93,11 +95,12 @@ fn push_f64<'a>(rows: &mut Rows<'a>, key: &'a str, v: &[f64]) {
     e.2.extend_from_slice(v);
 }
 
-/// Expert success over episodes `seeds` (no rendering).
-pub fn expert_success_rate(config: EnvConfig, seeds: std::ops::Range<u64>) -> (usize, usize) {
-    let n = seeds.end - seeds.start;
-    let ok = seeds.into_par_iter().filter(|&s| expert_episode(config, s, false).success).count();
-    (ok, n as usize)
+/// Expert successes over episodes `seeds` (no rendering), and every episode's closings.
+pub fn expert_outcomes(config: EnvConfig, seeds: std::ops::Range<u64>) -> (usize, Vec<Closing>) {
+    let episodes: Vec<Episode> =
+        seeds.into_par_iter().map(|s| expert_episode(config, s, false)).collect();
+    let ok = episodes.iter().filter(|e| e.success).count();
+    (ok, episodes.into_iter().flat_map(|e| e.closings).collect())
 }
 
 /// `n` successful demos from episodes `seed, seed + 1, ...` (failed episodes are skipped, as

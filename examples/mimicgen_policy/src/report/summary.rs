@@ -2,7 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::sim::{GraspMiss, Release, Task};
+use crate::sim::{Closing, Release, Task};
 
 /// The 95% Wilson score interval of `k` successes in `n` trials, as fractions.
 pub fn wilson_95(k: usize, n: usize) -> (f64, f64) {
@@ -30,9 +30,9 @@ pub struct FailedGrasps {
 }
 
 impl FailedGrasps {
-    /// The counts of `misses`.
-    pub fn count<'a>(misses: impl IntoIterator<Item = &'a GraspMiss>) -> Self {
-        misses.into_iter().fold(Self::default(), |mut f, m| {
+    /// The counts of the closings that missed.
+    pub fn count<'a>(closings: impl IntoIterator<Item = &'a Closing>) -> Self {
+        closings.into_iter().filter_map(|c| c.miss.as_ref()).fold(Self::default(), |mut f, m| {
             f.closings += 1;
             f.off_centre += m.off_centre as usize;
             f.misaligned += m.misaligned as usize;
@@ -49,6 +49,79 @@ impl std::fmt::Display for FailedGrasps {
             "{} (off centre {}, misaligned {}, wrong height {})",
             self.closings, self.off_centre, self.misaligned, self.wrong_height
         )
+    }
+}
+
+/// Where a group of closings happened, as medians (mm) of the cube centre's offset from the
+/// pads' centre, `[along the finger axis, across it]`, and of the TCP's planar travel in the
+/// step of the closing.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ClosingPlace {
+    /// Closings in the group.
+    pub closings: usize,
+    /// Median absolute offsets.
+    pub abs_offset_mm: [f64; 2],
+    /// Median signed offsets (a bias of the approach in the gripper frame).
+    pub signed_offset_mm: [f64; 2],
+    /// Median travel.
+    pub moved_mm: f64,
+}
+
+impl ClosingPlace {
+    /// The medians of `closings`; `None` when there are none.
+    pub fn of<'a>(closings: impl IntoIterator<Item = &'a Closing>) -> Option<Self> {
+        let closings: Vec<&Closing> = closings.into_iter().collect();
+        let median = |f: &dyn Fn(&Closing) -> f64| {
+            let mut v: Vec<f64> = closings.iter().map(|c| 1000.0 * f(c)).collect();
+            v.sort_by(f64::total_cmp);
+            v[v.len() / 2]
+        };
+        (!closings.is_empty()).then(|| Self {
+            closings: closings.len(),
+            abs_offset_mm: [median(&|c| c.offset[0].abs()), median(&|c| c.offset[1].abs())],
+            signed_offset_mm: [median(&|c| c.offset[0]), median(&|c| c.offset[1])],
+            moved_mm: median(&|c| c.moved),
+        })
+    }
+}
+
+impl std::fmt::Display for ClosingPlace {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let ([a, b], [sa, sb]) = (self.abs_offset_mm, self.signed_offset_mm);
+        write!(
+            f,
+            "{}: {a:.1} / {b:.1} mm along / across the fingers (signed {sa:+.1} / {sb:+.1}), \
+             moved {:.1} mm",
+            self.closings, self.moved_mm
+        )
+    }
+}
+
+/// Where the closings that held a cube and those that missed it off centre happened.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct ClosingPlaces {
+    /// Closings that held the cube.
+    pub held: Option<ClosingPlace>,
+    /// Closings that failed the centre test.
+    pub off_centre: Option<ClosingPlace>,
+}
+
+impl ClosingPlaces {
+    /// The medians of `closings`, held and off centre.
+    pub fn of(closings: &[Closing]) -> Self {
+        Self {
+            held: ClosingPlace::of(closings.iter().filter(|c| c.miss.is_none())),
+            off_centre: ClosingPlace::of(
+                closings.iter().filter(|c| c.miss.is_some_and(|m| m.off_centre)),
+            ),
+        }
+    }
+}
+
+impl std::fmt::Display for ClosingPlaces {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let show = |p: &Option<ClosingPlace>| p.as_ref().map_or("0".into(), |p| p.to_string());
+        write!(f, "held {}; off centre {}", show(&self.held), show(&self.off_centre))
     }
 }
 
@@ -142,6 +215,9 @@ pub struct Summary {
     /// Closings of the final evaluation that held nothing, by cause.
     #[serde(default)]
     pub failed_grasps: FailedGrasps,
+    /// Where the final evaluation's closings held a cube or missed it off centre.
+    #[serde(default)]
+    pub closing_places: ClosingPlaces,
     /// Releases and wrong grasps of the final evaluation.
     #[serde(default)]
     pub placements: Placements,
@@ -188,6 +264,7 @@ impl Summary {
              | success | **{}** ({}/{}), 95% CI [{}, {}] |\n\
              | grasped a cube | {}/{} |\n\
              | closings on a cube that held nothing | {} |\n\
+             | where the fingers closed (median cube offset, TCP travel in that step) | {} |\n\
              | releases of a held cube | {} |\n\
              | episode length | {:.1} steps (successful: {}) |\n\
              | demos / seed | {} / {} |\n\
@@ -209,6 +286,7 @@ impl Summary {
             self.grasped,
             self.episodes,
             self.failed_grasps,
+            self.closing_places,
             self.placements,
             self.mean_episode_length,
             self.mean_success_length.map_or("none".into(), |l| format!("{l:.1}")),
@@ -247,6 +325,7 @@ impl Summary {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::sim::GraspMiss;
 
     #[test]
     fn wilson_interval_matches_the_closed_form() {
@@ -260,18 +339,58 @@ mod tests {
 
     #[test]
     fn failed_grasps_count_each_failed_test() {
-        let m = |off_centre, misaligned, wrong_height| GraspMiss {
-            off_centre,
-            misaligned,
-            wrong_height,
+        let m = |off_centre, misaligned, wrong_height| Closing {
+            offset: [0.0, 0.0],
+            moved: 0.0,
+            miss: Some(GraspMiss { off_centre, misaligned, wrong_height }),
         };
+        let held = Closing { offset: [0.0, 0.0], moved: 0.0, miss: None };
         let f = FailedGrasps::count(&[
             m(true, false, false),
+            held,
             m(true, true, false),
             m(false, false, true),
         ]);
         assert_eq!(f, FailedGrasps { closings: 3, off_centre: 2, misaligned: 1, wrong_height: 1 });
         assert_eq!(f.to_string(), "3 (off centre 2, misaligned 1, wrong height 1)");
+    }
+
+    #[test]
+    fn closing_places_take_medians_of_held_and_off_centre_closings() {
+        let c = |x: f64, y: f64, moved: f64, miss: Option<GraspMiss>| Closing {
+            offset: [x, y],
+            moved,
+            miss,
+        };
+        let off = Some(GraspMiss { off_centre: true, ..GraspMiss::default() });
+        let tilted = Some(GraspMiss { misaligned: true, ..GraspMiss::default() });
+        let p = ClosingPlaces::of(&[
+            c(0.002, -0.001, 0.004, None),
+            c(-0.004, 0.003, 0.0, None),
+            c(0.001, 0.0, 0.01, None),
+            c(-0.03, 0.002, 0.02, off),
+            c(0.0, 0.0, 0.0, tilted),
+        ]);
+        let held = p.held.clone().unwrap();
+        assert_eq!(held.closings, 3);
+        for (got, want) in [
+            (held.abs_offset_mm[0], 2.0),
+            (held.abs_offset_mm[1], 1.0),
+            (held.signed_offset_mm[0], 1.0),
+            (held.signed_offset_mm[1], 0.0),
+            (held.moved_mm, 4.0),
+        ] {
+            assert!((got - want).abs() < 1e-9, "{held:?}");
+        }
+        let off_centre = p.off_centre.clone().unwrap();
+        assert_eq!((off_centre.closings, off_centre.signed_offset_mm[0]), (1, -30.0));
+        assert_eq!(
+            p.to_string(),
+            "held 3: 2.0 / 1.0 mm along / across the fingers (signed +1.0 / +0.0), moved 4.0 mm; \
+             off centre 1: 30.0 / 2.0 mm along / across the fingers (signed -30.0 / +2.0), moved \
+             20.0 mm"
+        );
+        assert_eq!(ClosingPlaces::of(&[]).to_string(), "held 0; off centre 0");
     }
 
     #[test]

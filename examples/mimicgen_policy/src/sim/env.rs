@@ -5,7 +5,7 @@ use equi_core::se3::Pose;
 use serde::{Deserialize, Serialize};
 
 use super::task::Task;
-use super::world::{GraspMiss, World};
+use super::world::{Closing, World};
 use crate::render::{render_external, render_in_hand, CameraConfig, Scratch};
 
 /// The task and the cameras of an environment.
@@ -82,8 +82,8 @@ pub struct Env {
     pub success: bool,
     /// Whether the gripper has held a cube at some step (the first subtask of every task).
     pub grasped: bool,
-    /// Every closing on a cube between the fingers that held nothing, and why.
-    pub grasp_misses: Vec<GraspMiss>,
+    /// Every closing on a cube between the fingers, held or not.
+    pub closings: Vec<Closing>,
     /// Every cube grasped, in order (a cube let go of and grasped again counts twice).
     pub picks: Vec<usize>,
     /// Every release of a held cube, in order.
@@ -102,7 +102,7 @@ impl Env {
             steps: 0,
             success: false,
             grasped: false,
-            grasp_misses: vec![],
+            closings: vec![],
             picks: vec![],
             releases: vec![],
             picked: None,
@@ -143,7 +143,7 @@ impl Env {
             return;
         }
         let before = self.world.held();
-        self.grasp_misses.extend(self.world.step(target, grip));
+        self.closings.extend(self.world.step(target, grip));
         self.steps += 1;
         let after = self.world.held();
         if before != after {

@@ -10,4 +10,4 @@ pub mod world;
 pub use env::{Env, EnvConfig, Observation, Release};
 pub use task::{Level, Task, TaskKind};
 pub use vec_env::VecEnv;
-pub use world::{GraspMiss, World};
+pub use world::{Closing, GraspMiss, World};

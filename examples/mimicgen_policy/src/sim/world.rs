@@ -152,6 +152,19 @@ pub struct GraspMiss {
     pub wrong_height: bool,
 }
 
+/// A closing of the fingers past a cube between them: where the cube was in the gripper frame,
+/// how far the TCP had just moved, and whether it held the cube.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Closing {
+    /// The cube's centre in the gripper frame before the fingers centre it (m):
+    /// `[along the finger axis, across it]`.
+    pub offset: [f64; 2],
+    /// Planar TCP displacement in the step of the closing (m).
+    pub moved: f64,
+    /// The grasp tests it failed; `None` when it holds the cube.
+    pub miss: Option<GraspMiss>,
+}
+
 /// Speed limits and tolerances of the controller and the grasp test.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Dynamics {
@@ -227,9 +240,9 @@ impl World {
     }
 
     /// One control step towards the absolute `target` pose with gripper command `grip`
-    /// (> 0 closes, <= 0 opens, as robosuite's -1/1); returns why a closing failed to hold a
-    /// cube between the fingers, if one did.
-    pub fn step(&mut self, target: &Pose, grip: f64) -> Option<GraspMiss> {
+    /// (> 0 closes, <= 0 opens, as robosuite's -1/1); returns the closing on a cube between the
+    /// fingers, if the fingers passed one's width in this step.
+    pub fn step(&mut self, target: &Pose, grip: f64) -> Option<Closing> {
         let d = self.dynamics.clone();
         let goal = target.iso.translation.vector;
         let mut delta = goal - self.gripper.pos;
@@ -242,13 +255,14 @@ impl World {
         let mut pos = self.gripper.pos + delta;
         let yaw = wrap_angle(self.gripper.yaw + dyaw);
         pos.z = pos.z.max(self.floor(pos, yaw));
+        let moved = (pos - self.gripper.pos).xy().norm();
         self.gripper.pos = pos;
         self.gripper.yaw = yaw;
-        let miss = self.actuate_fingers(grip);
+        let closing = self.actuate_fingers(grip, moved);
         if let Some(g) = self.grasp {
             self.carry(g);
         }
-        miss
+        closing
     }
 
     /// The lowest TCP height allowed at planar position `pos` and `yaw`: fingers stop on the
@@ -287,7 +301,7 @@ impl World {
         floor
     }
 
-    fn actuate_fingers(&mut self, grip: f64) -> Option<GraspMiss> {
+    fn actuate_fingers(&mut self, grip: f64, moved: f64) -> Option<Closing> {
         let speed = self.dynamics.finger_speed;
         if grip <= 0.0 {
             if let Some(g) = self.grasp.take() {
@@ -301,24 +315,28 @@ impl World {
         }
         let old = self.gripper.width;
         let new = (old - speed).max(0.0);
-        let mut miss = None;
+        let mut missed = None;
         for i in 0..self.cubes.len() {
             let s = self.cubes[i].size;
             if old >= s && new <= s {
+                let l = self.gripper.local_xy(self.cubes[i].pos.xy());
+                let closing = |miss| Closing { offset: [l.x, l.y], moved, miss };
                 match self.grasp_of(i) {
                     Ok(g) => {
                         self.gripper.width = s;
                         self.grasp = Some(g);
                         self.carry(g);
-                        return None;
+                        return Some(closing(None));
                     }
-                    Err(m) if self.gripper.between_fingers(&self.cubes[i]) => miss = Some(m),
+                    Err(m) if self.gripper.between_fingers(&self.cubes[i]) => {
+                        missed = Some(closing(Some(m)))
+                    }
                     Err(_) => {}
                 }
             }
         }
         self.gripper.width = new;
-        miss
+        missed
     }
 
     /// The grasp of cube `i` if the closing fingers hold it: centre between the pads, a face
@@ -420,9 +438,15 @@ mod tests {
     #[test]
     fn grasp_carry_and_release_onto_the_table() {
         let mut w = world();
-        w.gripper.pos.z = 0.025;
-        for _ in 0..3 {
-            w.step(&gripper_pose(Vector3::new(0.0, 0.0, 0.025), 0.0), 1.0);
+        // Closing while moving 1 cm along the finger axis, to 4 mm past the cube's centre.
+        w.gripper.pos = Vector3::new(-0.006, 0.0, 0.025);
+        w.gripper.width = 0.06;
+        let c = w.step(&gripper_pose(Vector3::new(0.004, 0.0, 0.025), 0.0), 1.0).unwrap();
+        assert_eq!(c.miss, None);
+        assert!((c.offset[0] + 0.004).abs() < 1e-12 && c.offset[1].abs() < 1e-12, "{c:?}");
+        assert!((c.moved - 0.01).abs() < 1e-12, "{c:?}");
+        for _ in 0..2 {
+            assert_eq!(w.step(&gripper_pose(Vector3::new(0.0, 0.0, 0.025), 0.0), 1.0), None);
         }
         assert_eq!(w.held(), Some(0));
         assert!((w.gripper.width - 0.05).abs() < 1e-12);
@@ -475,12 +499,13 @@ mod tests {
             w.cubes[0].yaw = yaw;
             w.cubes[0].pos.x = x;
             w.gripper.pos.z = z;
-            let misses: Vec<GraspMiss> = (0..5)
+            let closings: Vec<Closing> = (0..5)
                 .filter_map(|_| w.step(&gripper_pose(Vector3::new(0.0, 0.0, z), 0.0), 1.0))
                 .collect();
             assert_eq!(w.held(), None, "yaw {yaw}, x {x}");
             assert_eq!(w.gripper.width, 0.0);
-            assert_eq!(misses, [why], "yaw {yaw}, x {x}, z {z}");
+            let want = Closing { offset: [x, 0.0], moved: 0.0, miss: Some(why) };
+            assert_eq!(closings, [want], "yaw {yaw}, x {x}, z {z}");
         }
         // A closing with no cube between the fingers is no attempt.
         let mut w = world();

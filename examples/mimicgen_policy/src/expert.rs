@@ -15,13 +15,8 @@
 //! the demonstrations then show the gripper slightly off the expert's path and the action that
 //! brings it back, the states a learned policy drifts into. In some episodes it also fumbles
 //! its first grasp (the executed descent is off centre or misaligned, so the closing holds
-//! nothing); every expert retries a closing that held nothing (rise closed to the carry height,
-//! as a lift does, then open, align, descend, close), so those demonstrations show the recovery.
-//!
-//! The recovery opens only at the carry height, [`RECOVERY_OPENS_AFTER`] steps or more after the
-//! closing began: a policy executes a chunk of actions planned before it can see whether the
-//! fingers hold the cube, and a recovery that opened sooner (at the alignment height, 7-9 steps
-//! after the closing began) gave that chunk a mode that sets a held cube down again.
+//! nothing); every expert retries a closing that held nothing (rise closed, as a lift starts,
+//! then open, align, descend, close), so those demonstrations show the recovery.
 
 use std::f64::consts::PI;
 
@@ -42,11 +37,6 @@ pub const PERTURB_XY: f64 = 0.01;
 /// Half-width of the uniform yaw offset a perturbed expert adds to each executed yaw (rad;
 /// 5 degrees, standard deviation 2.9).
 pub const PERTURB_YAW: f64 = 5.0 * PI / 180.0;
-/// The fewest steps from the start of a closing that held nothing to the recovery's opening:
-/// longer than the 8 actions a chunk of the presets executes.
-pub const RECOVERY_OPENS_AFTER: usize = 12;
-/// Steps the recovery waits, closed, at the carry height before it opens.
-const RECOVERY_PAUSE: usize = 5;
 /// Probability that a perturbed expert fumbles its first grasp.
 pub const FUMBLE_PROBABILITY: f64 = 0.3;
 
@@ -206,8 +196,6 @@ impl Expert {
             let settled = match stage {
                 Stage::Close => self.waited >= self.style.close_steps,
                 Stage::Release => self.waited >= self.style.release_steps,
-                // Held there closed, the empty fingers in view, for a few steps more.
-                Stage::Recover(_) => reached && self.waited >= RECOVERY_PAUSE,
                 Stage::Reopen => world.gripper.width >= MAX_WIDTH - 1e-9 || self.waited >= 6,
                 Stage::Done => false,
                 _ => {
@@ -224,10 +212,10 @@ impl Expert {
                 if stage == Stage::Close {
                     self.fumble = None;
                     if world.grasp.is_none() {
-                        // Held nothing: rise closed to the carry height as a lift would, then
-                        // open and try again from the alignment above the cube. The chunk a
-                        // policy plans at a closing is the same whether it holds; the choice to
-                        // open comes high above the cube, where the empty fingers show.
+                        // Held nothing: rise closed as a lift would, then open and try again
+                        // from the alignment above the cube. The chunk a policy plans at a
+                        // closing is the same whether it holds; the choice to open comes where
+                        // the closed, empty fingers show.
                         let c = self.plan[..self.stage]
                             .iter()
                             .rev()
@@ -311,7 +299,10 @@ impl Expert {
                 let cube = &world.cubes[c];
                 (lifted(self.carrot.xy(), cube.pos.z + s.grasp_height), self.yaw)
             }
-            Stage::Recover(_) | Stage::Lift => (lifted(self.carrot.xy(), s.carry), self.yaw),
+            Stage::Recover(c) => {
+                (lifted(self.carrot.xy(), world.cubes[c].top() + PREGRASP), self.yaw)
+            }
+            Stage::Lift => (lifted(self.carrot.xy(), s.carry), self.yaw),
             Stage::Raise => {
                 let z = world.grasp.map_or(s.carry, |g| world.cubes[g.cube].pos.z + g.drop + 0.14);
                 (lifted(self.carrot.xy(), z), self.yaw)
@@ -377,17 +368,16 @@ mod tests {
                 let mut expert = Expert::new(&task, &env.world, seed).perturbed(seed);
                 fumbled += usize::from(expert.fumble.is_some());
                 let mut closings = 0;
-                let mut closed_for = 0;
+                let mut was_closing = false;
                 let mut openings_while_empty = vec![];
                 while !env.done() {
                     let (_, grip) = expert.act(&env.world);
-                    closings += usize::from(grip > 0.0 && closed_for == 0);
-                    if closed_for > 0 && grip <= 0.0 && env.world.held().is_none() {
+                    closings += usize::from(grip > 0.0 && !was_closing);
+                    if was_closing && grip <= 0.0 && env.world.held().is_none() {
                         let g = &env.world.gripper;
-                        let dz = g.pos.z - env.world.cubes[0].top();
-                        openings_while_empty.push((dz, g.width, closed_for));
+                        openings_while_empty.push((g.pos.z - env.world.cubes[0].top(), g.width));
                     }
-                    closed_for = if grip > 0.0 { closed_for + 1 } else { 0 };
+                    was_closing = grip > 0.0;
                     env.step(&expert.executed(), grip);
                 }
                 assert!(env.success, "{kind} seed {seed}: failed");
@@ -395,15 +385,14 @@ mod tests {
                     missed += 1;
                     // One closing that held nothing, then the retry's closing.
                     assert_eq!(closings, 2, "{kind} seed {seed}: {:?}", env.closings);
-                    // It opens only once risen, closed, to the carry height, after more steps
-                    // than a chunk executes: the empty fingers show before the demonstration
-                    // departs from a lift.
-                    let [(dz, width, steps)] = openings_while_empty[..] else {
+                    // It opens only once risen, closed, to the alignment height: the empty
+                    // fingers show before the demonstration departs from a lift.
+                    let [(dz, width)] = openings_while_empty[..] else {
                         panic!("{kind} seed {seed}: {openings_while_empty:?}")
                     };
                     assert!(
-                        dz > 0.09 && width < 1e-9 && steps >= RECOVERY_OPENS_AFTER,
-                        "{kind} seed {seed}: {dz} {width} {steps}"
+                        dz > PREGRASP - 0.004 && width < 1e-9,
+                        "{kind} seed {seed}: {dz} {width}"
                     );
                 }
             }

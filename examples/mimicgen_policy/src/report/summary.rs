@@ -15,6 +15,12 @@ pub fn wilson_95(k: usize, n: usize) -> (f64, f64) {
     ((centre - half).max(0.0), (centre + half).min(1.0))
 }
 
+/// The upper median of `v` (its middle value once sorted); `None` when empty.
+fn median(mut v: Vec<f64>) -> Option<f64> {
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied()
+}
+
 /// Closings of the gripper on a cube between its fingers that held nothing, with the grasp
 /// test each failed (one closing can fail several).
 #[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -71,16 +77,13 @@ impl ClosingPlace {
     /// The medians of `closings`; `None` when there are none.
     pub fn of<'a>(closings: impl IntoIterator<Item = &'a Closing>) -> Option<Self> {
         let closings: Vec<&Closing> = closings.into_iter().collect();
-        let median = |f: &dyn Fn(&Closing) -> f64| {
-            let mut v: Vec<f64> = closings.iter().map(|c| 1000.0 * f(c)).collect();
-            v.sort_by(f64::total_cmp);
-            v[v.len() / 2]
-        };
-        (!closings.is_empty()).then(|| Self {
+        let mm =
+            |f: &dyn Fn(&Closing) -> f64| median(closings.iter().map(|c| 1000.0 * f(c)).collect());
+        Some(Self {
             closings: closings.len(),
-            abs_offset_mm: [median(&|c| c.offset[0].abs()), median(&|c| c.offset[1].abs())],
-            signed_offset_mm: [median(&|c| c.offset[0]), median(&|c| c.offset[1])],
-            moved_mm: median(&|c| c.moved),
+            abs_offset_mm: [mm(&|c| c.offset[0].abs())?, mm(&|c| c.offset[1].abs())?],
+            signed_offset_mm: [mm(&|c| c.offset[0])?, mm(&|c| c.offset[1])?],
+            moved_mm: mm(&|c| c.moved)?,
         })
     }
 }
@@ -147,19 +150,18 @@ pub struct Placements {
 impl Placements {
     /// The counts of `picks` (grasped cube indices) and `releases` in `task`.
     pub fn count(task: &Task, picks: &[usize], releases: &[Release]) -> Self {
-        let mut misses: Vec<f64> = releases
+        let misses: Vec<f64> = releases
             .iter()
             .filter(|r| !r.on_target)
             .filter_map(|r| r.target_offset)
             .map(|d| 100.0 * d)
             .collect();
-        misses.sort_by(f64::total_cmp);
         Self {
             wrong_picks: picks.iter().filter(|&&c| !task.moves(c)).count(),
             releases: releases.len(),
             on_target: releases.iter().filter(|r| r.on_target).count(),
             beside: misses.len(),
-            median_miss_cm: (!misses.is_empty()).then(|| misses[misses.len() / 2]),
+            median_miss_cm: median(misses),
             put_back: releases.iter().filter(|r| r.carried < 0.02).count(),
         }
     }

@@ -23,7 +23,11 @@ use burn::backend::{
 use burn::nn::conv::Conv2d;
 use burn::nn::PaddingConfig2d;
 use burn::tensor::ops::ConvOptions;
-use burn::tensor::{Device, Shape, Slice, Tensor};
+use burn::tensor::{DType, Device, Shape, Slice, Tensor, TensorData};
+use std::any::TypeId;
+
+use crate::group_norm::host;
+use crate::tiled_conv;
 
 /// Below about 2^30 multiply-adds (the CPU preset's layers at batch 16: 4e7 to 5e7) burn's
 /// backward is as fast or faster: the products' copies cost more than they save there. The
@@ -35,68 +39,212 @@ pub const PRODUCTS_FROM: usize = 1 << 30;
 const COLS_BUDGET: usize = 4 << 20;
 
 /// The convolution as a backend operation whose autodiff backward is `input_grad` and
-/// `weight_grad`.
+/// `weight_grad` from [`PRODUCTS_FROM`] multiply-adds on, burn's arithmetic below.
 #[backend_extension(Flex, NdArray, Autodiff)]
 pub trait Conv2dBackward: Backend {
-    /// `[B, C_in, H, W] * [C_out, C_in, k_h, k_w] -> [B, C_out, H', W']`, no bias.
-    fn conv2d_products_backward(
+    /// `[B, C_in, H, W] * [C_out, C_in, k_h, k_w] -> [B, C_out, H', W']`, differentiated
+    /// with the products where `products`.
+    fn conv2d_cpu(
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
         options: ConvOptions<2>,
+        products: bool,
     ) -> FloatTensor<Self> {
-        Self::conv2d(x, weight, None, options)
+        let _ = products;
+        forward::<Self>(x, weight, None, options)
+    }
+
+    /// The same plus `bias [C_out]`.
+    fn conv2d_cpu_bias(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        options: ConvOptions<2>,
+        products: bool,
+    ) -> FloatTensor<Self> {
+        let _ = products;
+        forward::<Self>(x, weight, Some(bias), options)
     }
 }
 
 impl Conv2dBackward for Flex {}
 impl Conv2dBackward for NdArray {}
 
-#[derive(Debug)]
-struct Conv2dProducts;
+/// burn's `conv2d`, through [`tiled_conv`] where burn-flex takes its im2col path for f32 (the
+/// same bits, cheaper copies).
+fn forward<B: Backend>(
+    x: FloatTensor<B>,
+    weight: FloatTensor<B>,
+    bias: Option<FloatTensor<B>>,
+    options: ConvOptions<2>,
+) -> FloatTensor<B> {
+    let (xs, ws) = (x.shape().dims::<4>(), weight.shape().dims::<4>());
+    let flex = TypeId::of::<B>() == TypeId::of::<Flex>();
+    if !(flex && x.dtype() == DType::F32 && tiled_conv::takes_tiled_path(xs, ws, &options)) {
+        return B::conv2d(x, weight, bias, options);
+    }
+    let device = x.device();
+    let bias = bias.map(host::<B>);
+    let y =
+        tiled_conv::conv2d(&host::<B>(x), xs, &host::<B>(weight), ws, bias.as_deref(), &options);
+    let [ho, wo] = tiled_conv::out_hw(xs, ws, &options);
+    B::float_from_data(TensorData::new(y, Shape::new([xs[0], ws[0], ho, wo])), &device)
+}
 
-impl<B: Backend> Backward<B, 2> for Conv2dProducts {
-    type State = (NodeId, NodeId, ConvOptions<2>);
+#[derive(Debug)]
+struct Conv2dCpu;
+
+#[derive(Debug)]
+struct Conv2dCpuBias;
+
+/// The state of both: the input, the filter, the options and whether to use the products.
+type State = (NodeId, NodeId, ConvOptions<2>, bool);
+
+/// `dx` and `dw` of one convolution into `grads`.
+fn backward_x_w<B: Backend>(
+    [node_x, node_weight]: [Option<NodeId>; 2],
+    (x, weight, options, products): (FloatTensor<B>, FloatTensor<B>, ConvOptions<2>, bool),
+    grad: FloatTensor<B>,
+    grads: &mut Gradients,
+) {
+    if let Some(id) = node_x {
+        let dx = if products {
+            input_grad::<B>(x.clone(), weight.clone(), grad.clone(), options.clone())
+        } else {
+            B::conv2d_x_backward(x.clone(), weight.clone(), grad.clone(), options.clone())
+        };
+        grads.register::<B>(id, dx);
+    }
+    if let Some(id) = node_weight {
+        let dw = if products {
+            weight_grad::<B>(x, weight, grad, options)
+        } else {
+            burns_weight_grad::<B>(x, weight, grad, options)
+        };
+        grads.register::<B>(id, dw);
+    }
+}
+
+impl<B: Backend> Backward<B, 2> for Conv2dCpu {
+    type State = State;
+
+    fn backward(self, ops: Ops<State, 2>, grads: &mut Gradients, checkpointer: &mut Checkpointer) {
+        let grad = grads.consume::<B>(&ops.node);
+        let (x_state, weight_state, options, products) = ops.state;
+        let x = checkpointer.retrieve_node_output(x_state);
+        let weight = checkpointer.retrieve_node_output(weight_state);
+        let ids = ops.parents.map(|n| n.map(|n| n.id));
+        backward_x_w::<B>(ids, (x, weight, options, products), grad, grads);
+    }
+}
+
+impl<B: Backend> Backward<B, 3> for Conv2dCpuBias {
+    type State = (State, NodeId);
 
     fn backward(
         self,
-        ops: Ops<Self::State, 2>,
+        ops: Ops<Self::State, 3>,
         grads: &mut Gradients,
         checkpointer: &mut Checkpointer,
     ) {
-        let [node_x, node_weight] = ops.parents;
+        let [node_x, node_weight, node_bias] = ops.parents;
         let grad = grads.consume::<B>(&ops.node);
-        let (x_state, weight_state, options) = ops.state;
+        let ((x_state, weight_state, options, products), bias_state) = ops.state;
         let x: FloatTensor<B> = checkpointer.retrieve_node_output(x_state);
-        let weight: FloatTensor<B> = checkpointer.retrieve_node_output(weight_state);
-        if let Some(node) = node_x {
-            let dx = input_grad::<B>(x.clone(), weight.clone(), grad.clone(), options.clone());
-            grads.register::<B>(node.id, dx);
-        }
-        if let Some(node) = node_weight {
-            grads.register::<B>(node.id, weight_grad::<B>(x, weight, grad, options));
+        let weight = checkpointer.retrieve_node_output(weight_state);
+        let bias = checkpointer.retrieve_node_output(bias_state);
+        let ids = [node_x.map(|n| n.id), node_weight.map(|n| n.id)];
+        backward_x_w::<B>(ids, (x.clone(), weight, options, products), grad.clone(), grads);
+        if let Some(node) = node_bias {
+            grads.register::<B>(node.id, B::conv2d_bias_backward(x, bias, grad));
         }
     }
 }
 
 impl<B: Backend, C: CheckpointStrategy> Conv2dBackward for Autodiff<B, C> {
-    fn conv2d_products_backward(
+    fn conv2d_cpu(
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
         options: ConvOptions<2>,
+        products: bool,
     ) -> FloatTensor<Self> {
-        match Conv2dProducts.prepare::<C>([x.node(), weight.node()]).compute_bound().stateful() {
+        match Conv2dCpu.prepare::<C>([x.node(), weight.node()]).compute_bound().stateful() {
             OpsKind::Tracked(mut prep) => {
-                let x_state = prep.checkpoint(&x);
-                let weight_state = prep.checkpoint(&weight);
-                let y =
-                    B::conv2d(x.into_primitive(), weight.into_primitive(), None, options.clone());
-                prep.finish((x_state, weight_state, options), y)
+                let state =
+                    (prep.checkpoint(&x), prep.checkpoint(&weight), options.clone(), products);
+                prep.finish(
+                    state,
+                    forward::<B>(x.into_primitive(), weight.into_primitive(), None, options),
+                )
             }
-            OpsKind::UnTracked(prep) => {
-                prep.finish(B::conv2d(x.into_primitive(), weight.into_primitive(), None, options))
-            }
+            OpsKind::UnTracked(prep) => prep.finish(forward::<B>(
+                x.into_primitive(),
+                weight.into_primitive(),
+                None,
+                options,
+            )),
         }
     }
+
+    fn conv2d_cpu_bias(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+        options: ConvOptions<2>,
+        products: bool,
+    ) -> FloatTensor<Self> {
+        let nodes = [x.node(), weight.node(), bias.node()];
+        match Conv2dCpuBias.prepare::<C>(nodes).compute_bound().stateful() {
+            OpsKind::Tracked(mut prep) => {
+                let state = (
+                    (prep.checkpoint(&x), prep.checkpoint(&weight), options.clone(), products),
+                    prep.checkpoint(&bias),
+                );
+                let y = forward::<B>(
+                    x.into_primitive(),
+                    weight.into_primitive(),
+                    Some(bias.into_primitive()),
+                    options,
+                );
+                prep.finish(state, y)
+            }
+            OpsKind::UnTracked(prep) => prep.finish(forward::<B>(
+                x.into_primitive(),
+                weight.into_primitive(),
+                Some(bias.into_primitive()),
+                options,
+            )),
+        }
+    }
+}
+
+/// burn's weight gradient (`conv2d_weight_backward`): for one group the convolution of the
+/// input with the output gradient, batch and channels swapped, through [`forward`].
+fn burns_weight_grad<B: Backend>(
+    x: FloatTensor<B>,
+    weight: FloatTensor<B>,
+    grad: FloatTensor<B>,
+    options: ConvOptions<2>,
+) -> FloatTensor<B> {
+    let symmetric = options.padding.iter().all(|&(a, b)| a == b);
+    if options.groups != 1 || !symmetric {
+        return B::conv2d_weight_backward(x, weight, grad, options);
+    }
+    let shape = weight.shape();
+    let swapped = ConvOptions::new(
+        options.dilation,
+        [options.padding[0].0, options.padding[1].0],
+        options.stride,
+        1,
+    );
+    let dw =
+        forward::<B>(B::float_swap_dims(x, 0, 1), B::float_swap_dims(grad, 0, 1), None, swapped);
+    let dw = B::float_swap_dims(dw, 0, 1);
+    if dw.shape() == shape {
+        return dw;
+    }
+    let slices: Vec<Slice> = (0..4).map(|i| Slice::from(0..shape[i])).collect();
+    B::float_slice(dw, &slices)
 }
 
 /// `dx = dy * flip(w)^T` with padding `k - 1 - p` where that is burn's stride-1 convolution;
@@ -194,20 +342,42 @@ fn weight_grad<B: Backend>(
     B::float_reshape(total, Shape::new([c_out, c_in, kh, kw]))
 }
 
-/// burn's `conv2d` (`[B, C_in, H, W] -> [B, C_out, H', W']`, bias `[C_out]`), differentiated
-/// with `input_grad` and `weight_grad` on flex and ndarray from [`PRODUCTS_FROM`]
-/// multiply-adds on.
+/// burn's `conv2d` (`[B, C_in, H, W] -> [B, C_out, H', W']`, bias `[C_out]`). On flex and
+/// ndarray it is differentiated with `input_grad` and `weight_grad` from [`PRODUCTS_FROM`]
+/// multiply-adds on and with burn's arithmetic below; on flex f32 its im2col path is
+/// [`tiled_conv`]'s, the same bits with cheaper copies, in the forward and the weight gradient.
 pub fn conv2d(
     x: Tensor<4>,
     weight: Tensor<4>,
     bias: Option<Tensor<1>>,
     options: ConvOptions<2>,
 ) -> Tensor<4> {
-    if is_cpu(&x.device()) && multiply_adds(&x.dims(), &weight.dims(), &options) >= PRODUCTS_FROM {
-        products_conv2d(x, weight, bias, options)
-    } else {
-        burn::tensor::module::conv2d(x, weight, bias, options)
+    if !is_cpu(&x.device()) {
+        return burn::tensor::module::conv2d(x, weight, bias, options);
     }
+    let products = multiply_adds(&x.dims(), &weight.dims(), &options) >= PRODUCTS_FROM;
+    cpu_conv2d(x, weight, bias, options, products)
+}
+
+/// [`conv2d`] on a CPU backend, differentiated with the products where `products`.
+fn cpu_conv2d(
+    x: Tensor<4>,
+    weight: Tensor<4>,
+    bias: Option<Tensor<1>>,
+    options: ConvOptions<2>,
+    products: bool,
+) -> Tensor<4> {
+    let (x, weight) = (x.into_dispatch(), weight.into_dispatch());
+    Tensor::<4>::from_dispatch(match bias {
+        Some(b) => <Dispatch as Conv2dBackward>::conv2d_cpu_bias(
+            x,
+            weight,
+            b.into_dispatch(),
+            options,
+            products,
+        ),
+        None => <Dispatch as Conv2dBackward>::conv2d_cpu(x, weight, options, products),
+    })
 }
 
 /// Whether `device` is a CPU backend (flex or ndarray, with or without autodiff), where host
@@ -224,26 +394,6 @@ fn multiply_adds(x: &[usize; 4], weight: &[usize; 4], options: &ConvOptions<2>) 
         (x[2 + i] + begin + end).saturating_sub(span) / options.stride[i] + 1
     };
     x[0] * weight.iter().product::<usize>() * out(0) * out(1)
-}
-
-/// [`conv2d`] through the extension, whatever its size.
-fn products_conv2d(
-    x: Tensor<4>,
-    weight: Tensor<4>,
-    bias: Option<Tensor<1>>,
-    options: ConvOptions<2>,
-) -> Tensor<4> {
-    let c_out = weight.dims()[0];
-    let y = <Dispatch as Conv2dBackward>::conv2d_products_backward(
-        x.into_dispatch(),
-        weight.into_dispatch(),
-        options,
-    );
-    let y = Tensor::<4>::from_dispatch(y);
-    match bias {
-        Some(b) => y + b.reshape([1, c_out, 1, 1]),
-        None => y,
-    }
 }
 
 /// `conv.forward(x)` through [`conv2d`] for explicit or no padding (the same output, this
@@ -328,7 +478,8 @@ pub(crate) mod tests {
         for device in devices {
             for (xs, ws, s, p, d, g) in cases {
                 let options = ConvOptions::new([s; 2], [p; 2], [d; 2], g);
-                let ours = run(products_conv2d, (xs, ws), options.clone(), &device);
+                let products = |x, w, b, o| cpu_conv2d(x, w, b, o, true);
+                let ours = run(products, (xs, ws), options.clone(), &device);
                 let burns = run(burn::tensor::module::conv2d, (xs, ws), options, &device);
                 for (name, (a, b)) in ["output", "input grad", "weight grad", "bias grad"]
                     .iter()
@@ -340,6 +491,34 @@ pub(crate) mod tests {
                         "{device:?} x{xs:?} w{ws:?} s{s} p{p} d{d} g{g}: {name} differs by {e:e}"
                     );
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn small_layers_train_with_burns_bits_on_flex() {
+        let device = Device::flex().autodiff();
+        let cases = [
+            // The CPU preset's encoder at batch 4: 3x3 blocks, the stem, a 1x1 shortcut, a
+            // strided layer and a dilated one.
+            ([4, 16, 40, 40], [16, 16, 3, 3], 1, 1, 1),
+            ([4, 32, 10, 10], [64, 32, 3, 3], 1, 1, 1),
+            ([4, 3, 40, 40], [16, 3, 5, 5], 1, 2, 1),
+            ([4, 16, 20, 20], [32, 16, 1, 1], 1, 0, 1),
+            ([2, 5, 13, 11], [6, 5, 3, 3], 2, 1, 1),
+            ([2, 5, 12, 12], [6, 5, 3, 3], 1, 2, 2),
+        ];
+        for (xs, ws, s, p, d) in cases {
+            let options = ConvOptions::new([s; 2], [p; 2], [d; 2], 1);
+            assert!(multiply_adds(&xs, &ws, &options) < PRODUCTS_FROM);
+            let ours = run(conv2d, (xs, ws), options.clone(), &device);
+            let burns = run(burn::tensor::module::conv2d, (xs, ws), options, &device);
+            for (name, (a, b)) in ["output", "input grad", "weight grad", "bias grad"]
+                .iter()
+                .zip(ours.iter().zip(&burns))
+            {
+                let differ = a.iter().zip(b).filter(|(p, q)| p.to_bits() != q.to_bits()).count();
+                assert_eq!(differ, 0, "x{xs:?} w{ws:?} s{s} p{p} d{d}: {name}");
             }
         }
     }

@@ -27,6 +27,7 @@ pub mod pointwise;
 pub mod pooling;
 pub mod r2conv;
 pub mod restriction;
+pub mod tiled_conv;
 
 pub use error::{NnError, Result};
 pub use field_type::{FieldRun, FieldType};

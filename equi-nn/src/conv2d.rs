@@ -8,8 +8,10 @@
 //! - weight gradient (one group): `dw = dy [C_out, n H'W'] x cols^T [n H'W', C_in k_h k_w]`, one
 //!   matrix product per chunk of `n` images over their im2col patches.
 //!
-//! Smaller layers, other cases and the wgpu backend keep burn's own backward. The forward is
-//! burn's `conv2d` everywhere.
+//! Smaller layers and other cases keep burn's backward, computed as burn does. On flex f32 the
+//! forward, and the swapped convolution of burn's weight gradient, go through
+//! [`tiled_conv`](crate::tiled_conv) where burn-flex would take its im2col path: the same bits,
+//! cheaper copies. wgpu keeps burn's `conv2d` and its autodiff.
 
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;

@@ -10,7 +10,7 @@
 //!
 //! Smaller layers and other cases keep burn's backward, computed as burn does. On flex f32 the
 //! forward, and the swapped convolution of burn's weight gradient, go through
-//! [`tiled_conv`](crate::tiled_conv) where burn-flex would take its im2col path: the same bits,
+//! [`tiled_conv`] where burn-flex would take its im2col path: the same bits,
 //! cheaper copies. wgpu keeps burn's `conv2d` and its autodiff.
 
 use burn::backend::autodiff::checkpoint::base::Checkpointer;

@@ -50,9 +50,8 @@ pub trait Conv2dBackward: Backend {
         x: FloatTensor<Self>,
         weight: FloatTensor<Self>,
         options: ConvOptions<2>,
-        products: bool,
+        _products: bool,
     ) -> FloatTensor<Self> {
-        let _ = products;
         forward::<Self>(x, weight, None, options)
     }
 
@@ -62,9 +61,8 @@ pub trait Conv2dBackward: Backend {
         weight: FloatTensor<Self>,
         bias: FloatTensor<Self>,
         options: ConvOptions<2>,
-        products: bool,
+        _products: bool,
     ) -> FloatTensor<Self> {
-        let _ = products;
         forward::<Self>(x, weight, Some(bias), options)
     }
 }
@@ -170,21 +168,14 @@ impl<B: Backend, C: CheckpointStrategy> Conv2dBackward for Autodiff<B, C> {
         options: ConvOptions<2>,
         products: bool,
     ) -> FloatTensor<Self> {
+        let y =
+            forward::<B>(x.primitive().clone(), weight.primitive().clone(), None, options.clone());
         match Conv2dCpu.prepare::<C>([x.node(), weight.node()]).compute_bound().stateful() {
             OpsKind::Tracked(mut prep) => {
-                let state =
-                    (prep.checkpoint(&x), prep.checkpoint(&weight), options.clone(), products);
-                prep.finish(
-                    state,
-                    forward::<B>(x.into_primitive(), weight.into_primitive(), None, options),
-                )
+                let state = (prep.checkpoint(&x), prep.checkpoint(&weight), options, products);
+                prep.finish(state, y)
             }
-            OpsKind::UnTracked(prep) => prep.finish(forward::<B>(
-                x.into_primitive(),
-                weight.into_primitive(),
-                None,
-                options,
-            )),
+            OpsKind::UnTracked(prep) => prep.finish(y),
         }
     }
 
@@ -195,27 +186,19 @@ impl<B: Backend, C: CheckpointStrategy> Conv2dBackward for Autodiff<B, C> {
         options: ConvOptions<2>,
         products: bool,
     ) -> FloatTensor<Self> {
+        let (xp, wp, bp) =
+            (x.primitive().clone(), weight.primitive().clone(), bias.primitive().clone());
+        let y = forward::<B>(xp, wp, Some(bp), options.clone());
         let nodes = [x.node(), weight.node(), bias.node()];
         match Conv2dCpuBias.prepare::<C>(nodes).compute_bound().stateful() {
             OpsKind::Tracked(mut prep) => {
                 let state = (
-                    (prep.checkpoint(&x), prep.checkpoint(&weight), options.clone(), products),
+                    (prep.checkpoint(&x), prep.checkpoint(&weight), options, products),
                     prep.checkpoint(&bias),
-                );
-                let y = forward::<B>(
-                    x.into_primitive(),
-                    weight.into_primitive(),
-                    Some(bias.into_primitive()),
-                    options,
                 );
                 prep.finish(state, y)
             }
-            OpsKind::UnTracked(prep) => prep.finish(forward::<B>(
-                x.into_primitive(),
-                weight.into_primitive(),
-                Some(bias.into_primitive()),
-                options,
-            )),
+            OpsKind::UnTracked(prep) => prep.finish(y),
         }
     }
 }
@@ -457,6 +440,12 @@ pub(crate) mod tests {
         ]
     }
 
+    /// How many values of `a` differ from `b` in their bit pattern.
+    pub(crate) fn differing_bits(a: &[f32], b: &[f32]) -> usize {
+        assert_eq!(a.len(), b.len());
+        a.iter().zip(b).filter(|(p, q)| p.to_bits() != q.to_bits()).count()
+    }
+
     pub(crate) fn max_rel(a: &[f32], b: &[f32]) -> f32 {
         let scale = b.iter().fold(0f32, |m, v| m.max(v.abs())).max(1e-6);
         a.iter().zip(b).fold(0f32, |m, (p, q)| m.max((p - q).abs())) / scale
@@ -519,8 +508,7 @@ pub(crate) mod tests {
                 .iter()
                 .zip(ours.iter().zip(&burns))
             {
-                let differ = a.iter().zip(b).filter(|(p, q)| p.to_bits() != q.to_bits()).count();
-                assert_eq!(differ, 0, "x{xs:?} w{ws:?} s{s} p{p} d{d}: {name}");
+                assert_eq!(differing_bits(a, b), 0, "x{xs:?} w{ws:?} s{s} p{p} d{d}: {name}");
             }
         }
     }

@@ -147,8 +147,8 @@ pub fn conv2d(
         }
     }
     if let Some(bias) = bias {
-        for (i, v) in out.iter_mut().enumerate() {
-            *v += bias[(i / spatial) % c_out];
+        for (row, channel) in out.chunks_exact_mut(spatial).zip(bias.iter().cycle()) {
+            row.iter_mut().for_each(|v| *v += channel);
         }
     }
     out
@@ -193,7 +193,7 @@ fn gemm(a: &[f32], b: &[f32], m: usize, k: usize, n: usize) -> Vec<f32> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::conv2d::tests::values;
+    use crate::conv2d::tests::{differing_bits, values};
     use burn::tensor::{Device, Tensor};
 
     fn burns(x: &Tensor<4>, w: &Tensor<4>, b: Option<&Tensor<1>>, o: &ConvOptions<2>) -> Vec<f32> {
@@ -234,9 +234,8 @@ mod tests {
                 let ours =
                     conv2d(&host(&x), xs, &host(&w), ws, with_bias.then_some(&bias[..]), &options);
                 let theirs = burns(&x, &w, with_bias.then_some(&b), &options);
-                assert_eq!(ours.len(), theirs.len());
-                let differ = ours.iter().zip(&theirs).filter(|(a, b)| a.to_bits() != b.to_bits());
-                assert_eq!(differ.count(), 0, "x{xs:?} w{ws:?} s{s} p{p} d{d} bias {with_bias}");
+                let differ = differing_bits(&ours, &theirs);
+                assert_eq!(differ, 0, "x{xs:?} w{ws:?} s{s} p{p} d{d} bias {with_bias}");
             }
         }
     }

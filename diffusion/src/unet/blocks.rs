@@ -112,15 +112,14 @@ impl ConditionalResidualBlock1d {
 
     /// `x: [B, cin, T]`, `cond: [B, cond_dim]` -> `[B, cout, T]`.
     pub fn forward(&self, x: Tensor<3>, cond: Tensor<2>) -> Tensor<3> {
-        self.forward_with(None, x, self.film(cond))
+        self.forward_with(None, x, self.film(mish(cond)))
     }
 
-    /// The FiLM projection `Linear(Mish(cond))`: `[B, cond_dim] -> [B, cout]` (bias only) or
-    /// `[B, 2 cout]` (scale, then bias).
-    pub fn film(&self, cond: Tensor<2>) -> Tensor<2> {
-        // burn's Mish: `cond` feeds every block, and the fused form would add the parts of its
-        // gradient in another order (the same value up to the last bits).
-        self.cond_encoder.forward(burn::tensor::activation::mish(cond))
+    /// The FiLM projection `Linear(Mish(cond))` from `mish_cond = Mish(cond)` (which every
+    /// block shares): `[B, cond_dim] -> [B, cout]` (bias only) or `[B, 2 cout]` (scale, then
+    /// bias).
+    pub fn film(&self, mish_cond: Tensor<2>) -> Tensor<2> {
+        self.cond_encoder.forward(mish_cond)
     }
 
     /// The block on `x: [B, cin, T]` with FiLM values `embed` (`[B or 1, cout or 2 cout]`, see

@@ -219,6 +219,7 @@ impl ConditionalUnet1d {
     ) -> crate::Result<Tensor<3>> {
         self.check_sample(sample.dims(), timesteps.len())?;
         let cond = self.condition(timesteps, global_cond, &sample.device())?;
+        let cond = mish(cond);
         let films: Vec<Tensor<2>> = self.blocks().iter().map(|r| r.film(cond.clone())).collect();
         Ok(self.forward_with(&UnetConvs::of(self)?, sample, &films))
     }

@@ -7,7 +7,7 @@
 //! are laid out once ([`MatmulConv1d`](super::MatmulConv1d)). A denoising step then reads only
 //! the convolution and norm weights.
 
-use burn::tensor::activation::mish;
+use super::mish::mish;
 use burn::tensor::Tensor;
 
 use super::conditional_unet1d::{ConditionalUnet1d, UnetConvs};

@@ -150,7 +150,9 @@ pub enum Preset {
     /// that opened at once after an empty closing: 13/50 successes and 48/50 grasps with 2000
     /// steps of batch 16, 6/50 and 34/50 with 1000 steps of batch 32). 3000 steps rather than
     /// 2000: 17/50 against 7/50 on seed 0 with the current expert; 4000 rather than 3000: 42/50
-    /// and 21/50 against 25/50 and 19/50 on seeds 0 and 3.
+    /// and 21/50 against 25/50 and 19/50 on seeds 0 and 3 (session 22, on a 2-core AMD EPYC:
+    /// 45, 30 and 33 of 50 on seeds 0, 3 and 5 against 33, 29 and 26, in 735 s wall against 634 s on
+    /// seed 0).
     Cpu,
     /// The paper's hyper-parameters (DESIGN.md section 7), for a GPU.
     Paper,

@@ -17,11 +17,28 @@ fn expected() -> Value {
     serde_json::from_str(&std::fs::read_to_string(fixture("expected.json")).unwrap()).unwrap()
 }
 
-fn tmp_dir(tag: &str) -> PathBuf {
+/// A fresh folder under the system's temporary folder, removed when dropped.
+struct TmpDir(PathBuf);
+
+impl std::ops::Deref for TmpDir {
+    type Target = Path;
+
+    fn deref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl Drop for TmpDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+fn tmp_dir(tag: &str) -> TmpDir {
     let d = std::env::temp_dir().join(format!("equi-dataset-{tag}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
-    d
+    TmpDir(d)
 }
 
 fn small() -> Dataset {
@@ -148,7 +165,8 @@ fn missing_truncated_and_non_hdf5_files_are_clear_errors() {
 }
 
 fn write_and_read(tag: &str, ds: &Dataset) -> String {
-    let path = tmp_dir(tag).join(format!("{tag}.hdf5"));
+    let dir = tmp_dir(tag);
+    let path = dir.join(format!("{tag}.hdf5"));
     hdf5::write(&path, ds).unwrap();
     error_of(hdf5::read(&path))
 }

@@ -30,25 +30,35 @@ pub trait MishFused: Backend {
     /// `x tanh(softplus(x))`, element-wise.
     fn mish_fused(x: FloatTensor<Self>) -> FloatTensor<Self> {
         let (shape, device) = (x.shape(), x.device());
-        let (y, _) = forward(&host::<Self>(x));
-        Self::float_from_data(TensorData::new(y, shape), &device)
+        Self::float_from_data(TensorData::new(value(&host::<Self>(x)), shape), &device)
     }
 }
 
 impl MishFused for Flex {}
 impl MishFused for NdArray {}
 
-/// `(y, dy/dx)`, element-wise (see the module docs).
+/// `(tanh(softplus(v)), e, n + 2)` with `e = exp(v)`, `n = e (e + 2)`, for `v` up to the
+/// threshold (see the module docs).
+fn parts(v: f32) -> (f32, f32, f32) {
+    let e = v.exp();
+    let n = e * (e + 2.0);
+    (n / (n + 2.0), e, n + 2.0)
+}
+
+/// `y = x tanh(softplus(x))`, element-wise.
+fn value(x: &[f32]) -> Vec<f32> {
+    x.iter().map(|&v| if v > THRESHOLD { v } else { v * parts(v).0 }).collect()
+}
+
+/// `(y, dy/dx)`, element-wise, for the backward.
 fn forward(x: &[f32]) -> (Vec<f32>, Vec<f32>) {
     let (mut y, mut slope) = (Vec::with_capacity(x.len()), Vec::with_capacity(x.len()));
     for &v in x {
         let (t, d) = if v > THRESHOLD {
             (1.0, 1.0)
         } else {
-            let e = v.exp();
-            let n = e * (e + 2.0);
-            let t = n / (n + 2.0);
-            (t, t + v * (4.0 * e * (1.0 + e) / ((n + 2.0) * (n + 2.0))))
+            let (t, e, n2) = parts(v);
+            (t, t + v * (4.0 * e * (1.0 + e) / (n2 * n2)))
         };
         y.push(v * t);
         slope.push(d);
@@ -83,11 +93,15 @@ impl<B: Backend, C: CheckpointStrategy> MishFused for Autodiff<B, C> {
         let shape = x.shape();
         let x = x.into_primitive();
         let device = x.device();
-        let (y, slope) = forward(&host::<B>(x));
-        let y = B::float_from_data(TensorData::new(y, shape.clone()), &device);
+        let xs = host::<B>(x);
+        let tensor = |y: Vec<f32>| B::float_from_data(TensorData::new(y, shape.clone()), &device);
         match prep {
-            OpsKind::Tracked(prep) => prep.finish((slope, shape), y),
-            OpsKind::UnTracked(prep) => prep.finish(y),
+            OpsKind::Tracked(prep) => {
+                let (y, slope) = forward(&xs);
+                let y = tensor(y);
+                prep.finish((slope, shape), y)
+            }
+            OpsKind::UnTracked(prep) => prep.finish(tensor(value(&xs))),
         }
     }
 }
@@ -164,6 +178,13 @@ mod tests {
             let pairs = fused.iter().flatten().zip(reference.iter().flatten());
             let w = pairs.fold(0f32, |w, (&a, &(b, scale))| w.max((a - b).abs() / scale));
             assert!(w <= 4.0 * f32::EPSILON, "{device:?}: off by {w} of the error scale");
+        }
+        // Without autodiff (sampling) the output is the same, bit for bit.
+        for device in [Device::flex(), Device::ndarray()] {
+            let (xs, _) = inputs();
+            let y = mish(Tensor::<3>::from_data(TensorData::new(xs, [3, 5, 41]), &device));
+            let tracked = run(mish::<3>, &device.clone().autodiff());
+            assert_eq!(y.into_data().try_to_vec::<f32>().unwrap(), tracked[0], "{device:?}");
         }
     }
 

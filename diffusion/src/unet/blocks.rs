@@ -4,8 +4,8 @@
 //! - `ConditionalResidualBlock1d`: two Conv1dBlocks with FiLM between them
 //!   (`Mish -> Linear(cond) -> scale * x + bias`, or `x + bias` without scale), plus a 1x1
 //!   residual conv when the widths differ;
-//! - `ResidualBlockConvs`: a block's convolutions as [`MatmulConv1d`]s, built once per sampled
-//!   action chunk (training uses burn's conv kernels);
+//! - `ResidualBlockConvs`: a block's convolutions as [`MatmulConv1d`]s, built once per
+//!   forward or sampled chunk (the U-Net's training and sampling both run their convolutions through them);
 //! - `sinusoidal_embedding`: `[sin(t w_i), cos(t w_i)]`, `w_i = exp(-i ln(10000) / (half - 1))`.
 
 use burn::module::Module;
@@ -123,8 +123,8 @@ impl ConditionalResidualBlock1d {
     }
 
     /// The block on `x: [B, cin, T]` with FiLM values `embed` (`[B or 1, cout or 2 cout]`, see
-    /// [`Self::film`]), and its convolutions as matrix products `convs` when given (sampling;
-    /// burn's conv kernels otherwise, which train faster).
+    /// [`Self::film`]), and its convolutions as matrix products `convs` when given (the U-Net
+    /// always gives them; burn's conv kernels otherwise).
     pub fn forward_with(
         &self,
         convs: Option<&ResidualBlockConvs>,

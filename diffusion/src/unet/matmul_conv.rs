@@ -14,7 +14,9 @@
 //! that track gradients use burn's matmul. In training the product is differentiable: its
 //! backward is two matrix products and the slices' scatter, where burn's conv1d backward runs a
 //! transposed convolution (the CPU preset's U-Net, forward + backward at batch 16 on flex:
-//! 0.10-0.12 s -> 0.07-0.08 s).
+//! 0.10-0.12 s -> 0.07-0.08 s). On flex and ndarray, with a bias, the columns, the product and
+//! the bias are one differentiable operation ([`super::conv1d_op`]) that computes the burn-op
+//! composition's output and gradients bit for bit with fewer copies.
 
 use std::sync::{Arc, OnceLock};
 
@@ -24,6 +26,7 @@ use burn::tensor::{DType, Tensor, TensorData};
 
 use equi_nn::conv2d::is_cpu;
 
+use super::conv1d_op::{matmul_conv1d, Geometry};
 use super::skinny_matmul::{skinny_matmul, MAX_SKINNY_N};
 use crate::error::DiffusionError;
 
@@ -73,6 +76,19 @@ impl Weight {
             readable.then(|| Arc::new(self.tensor.clone().into_data()))
         });
         data.as_deref().map(|d| d.as_slice::<f32>().expect("an f32 weight"))
+    }
+}
+
+impl Geometry {
+    /// Where `conv`'s columns read its input.
+    fn of(conv: &MatmulConv1d) -> Self {
+        Self {
+            kernel: conv.kernel,
+            stride: conv.stride,
+            left: conv.padding.0,
+            right: conv.padding.1,
+            upsample: conv.upsample,
+        }
     }
 }
 
@@ -127,6 +143,16 @@ impl MatmulConv1d {
 
     /// `[B, C_in, T] -> [B, C_out, T_out]`.
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
+        let geometry = Geometry::of(self);
+        match self.fused(&x, geometry) {
+            Some(bias) => matmul_conv1d(x, self.weight.tensor.clone(), bias.clone(), geometry),
+            None => self.forward_burn_ops(x),
+        }
+    }
+
+    /// [`Self::forward`] composed of burn ops: zeros concatenated, `k` shifted slices stacked,
+    /// one product, a bias add.
+    fn forward_burn_ops(&self, x: Tensor<3>) -> Tensor<3> {
         let device = x.device();
         let [b, c, t] = x.dims();
         let (x, t) = match self.upsample {
@@ -178,6 +204,17 @@ impl MatmulConv1d {
             Some(bias) => y + bias.clone().reshape([1, bias.dims()[0], 1]),
             None => y,
         }
+    }
+
+    /// The bias, where [`matmul_conv1d`] computes this product: on a CPU device in f32, with a
+    /// bias, unless the host product reads `W'` (sampling, at most [`MAX_SKINNY_N`] columns).
+    fn fused(&self, x: &Tensor<3>, geometry: Geometry) -> Option<&Tensor<1>> {
+        let cpu = is_cpu(&x.device()) && x.dtype() == DType::F32;
+        let [b, _, t] = x.dims();
+        let columns = b * geometry.lengths(t).1;
+        let tracked = x.is_tracked() || self.weight.tensor.is_tracked();
+        let skinny = !tracked && columns <= MAX_SKINNY_N && self.weight.host().is_some();
+        self.bias.as_ref().filter(|_| cpu && !skinny)
     }
 
     /// `W' @ cols`, `[C_out, C_in k] @ [C_in k, N] -> [C_out, N]`.
@@ -308,6 +345,81 @@ mod tests {
         let gx = x.grad(&(y * r.clone()).sum().backward()).unwrap();
         let gx_m = x.grad(&(y_m * r).sum().backward()).expect("the input's gradient");
         close(gx_m, gx, "frozen conv: input gradient");
+    }
+
+    /// The fused CPU operation computes the output and every gradient of the burn-op
+    /// composition bit for bit, on flex and ndarray, for the U-Net's convolutions.
+    #[test]
+    #[allow(deprecated)] // ndarray, which burn 0.22 deprecates, is still offered.
+    fn fused_operation_equals_the_burn_ops_bit_for_bit() {
+        use burn::module::Param;
+        /// A convolution's builder, its weight and bias, its input channels and length.
+        type Case =
+            (Box<dyn Fn() -> MatmulConv1d>, Param<Tensor<3>>, Param<Tensor<1>>, usize, usize);
+        let bits = |t: Tensor<3>| t.into_data().to_vec::<f32>().unwrap();
+        for d in [Device::flex().autodiff(), Device::ndarray().autodiff()] {
+            // (C_in, C_out, k, stride, padding, T): the blocks' k5, the 1x1 residual, the
+            // stride-2 downsample; then the k4 stride-2 upsample.
+            let mut cases: Vec<Case> = vec![];
+            for (cin, cout, k, stride, pad, t) in
+                [(6, 8, 5, 1, 2, 16), (6, 8, 1, 1, 0, 16), (8, 8, 3, 2, 1, 16)]
+            {
+                let conv = Conv1dConfig::new(cin, cout, k)
+                    .with_stride(stride)
+                    .with_padding(PaddingConfig1d::Explicit(pad, pad))
+                    .init(&d);
+                let (w, b) = (conv.weight.clone(), conv.bias.clone().unwrap());
+                cases.push((
+                    Box::new(move || MatmulConv1d::from_conv1d(&conv).unwrap()),
+                    w,
+                    b,
+                    cin,
+                    t,
+                ));
+            }
+            let up = ConvTranspose1dConfig::new([8, 4], 4).with_stride(2).with_padding(1).init(&d);
+            let (w, b) = (up.weight.clone(), up.bias.clone().unwrap());
+            cases.push((
+                Box::new(move || MatmulConv1d::from_conv_transpose1d(&up).unwrap()),
+                w,
+                b,
+                8,
+                8,
+            ));
+            for (make, weight, bias, cin, t) in cases {
+                let x = Tensor::<3>::random([5, cin, t], Distribution::Normal(0.0, 1.0), &d)
+                    .require_grad();
+                let run = |y: Tensor<3>| {
+                    // A fixed probe, so both runs see the same loss.
+                    let n = y.dims().iter().product::<usize>();
+                    let r: Vec<f32> =
+                        (0..n).map(|i| ((i * 7919 % 199) as f32 - 99.0) / 50.0).collect();
+                    let r = Tensor::<3>::from_data(TensorData::new(r, y.dims()), &d);
+                    let g = (y.clone() * r).sum().backward();
+                    let gb = bias.val().grad(&g).unwrap().reshape([1, 1, -1]);
+                    [y, x.grad(&g).unwrap(), weight.val().grad(&g).unwrap(), gb].map(bits)
+                };
+                let m = make();
+                assert!(m.fused(&x, Geometry::of(&m)).is_some(), "training takes the fused op");
+                let fused = run(m.forward(x.clone()));
+                let composed = run(make().forward_burn_ops(x.clone()));
+                for (what, (a, b)) in ["output", "input grad", "weight grad", "bias grad"]
+                    .iter()
+                    .zip(fused.iter().zip(&composed))
+                {
+                    let differ =
+                        a.iter().zip(b).filter(|(p, q)| p.to_bits() != q.to_bits()).count();
+                    assert_eq!(
+                        differ,
+                        0,
+                        "{d:?} k{} s{}: {what}: {differ} of {} differ",
+                        m.kernel,
+                        m.stride,
+                        a.len()
+                    );
+                }
+            }
+        }
     }
 
     #[test]

@@ -2,6 +2,9 @@
 
 mod blocks;
 mod conditional_unet1d;
+// The backend extension names ndarray, which burn 0.22 deprecates in favour of flex.
+#[allow(deprecated)]
+mod conv1d_op;
 mod matmul_conv;
 // The backend extension names ndarray, which burn 0.22 deprecates in favour of flex.
 #[allow(deprecated)]

@@ -214,7 +214,10 @@ impl<E: ImageEncoder + Module + ModuleDisplay> Trainer<E> {
             }
         }
         let lr = self.config.lr_at(self.step);
-        self.policy = self.optim.step(lr, self.policy.clone(), grads);
+        // The optimizer gets the only handle on the online weights (the EMA copy holds the
+        // place), so it can update them without copying them first.
+        let online = std::mem::replace(&mut self.policy, self.ema.model.clone());
+        self.policy = self.optim.step(lr, online, grads);
         self.ema.update(&self.policy);
         self.step += 1;
         Ok(value)

@@ -36,11 +36,9 @@ pub struct MatmulConv1d {
     /// `[C_out, C_in k]`, input-channel major.
     weight: Weight,
     bias: Option<Tensor<1>>,
-    kernel: usize,
-    stride: usize,
-    padding: (usize, usize),
-    /// Zeros inserted between input samples (stride - 1 of a transposed conv).
-    upsample: usize,
+    /// Kernel, stride, zeros at the ends and between input samples (`stride - 1` of a
+    /// transposed conv).
+    geometry: Geometry,
 }
 
 fn unsupported(what: &str, reason: String) -> DiffusionError {
@@ -79,19 +77,6 @@ impl Weight {
     }
 }
 
-impl Geometry {
-    /// Where `conv`'s columns read its input.
-    fn of(conv: &MatmulConv1d) -> Self {
-        Self {
-            kernel: conv.kernel,
-            stride: conv.stride,
-            left: conv.padding.0,
-            right: conv.padding.1,
-            upsample: conv.upsample,
-        }
-    }
-}
-
 impl MatmulConv1d {
     /// The same map as `conv` (weights read now: rebuild after an optimizer step).
     pub fn from_conv1d(conv: &Conv1d) -> crate::Result<Self> {
@@ -109,10 +94,13 @@ impl MatmulConv1d {
         Ok(Self {
             weight: Weight::new(flatten(conv.weight.val())),
             bias: conv.bias.as_ref().map(|b| b.val()),
-            kernel: conv.kernel_size,
-            stride: conv.stride,
-            padding,
-            upsample: 0,
+            geometry: Geometry {
+                kernel: conv.kernel_size,
+                stride: conv.stride,
+                left: padding.0,
+                right: padding.1,
+                upsample: 0,
+            },
         })
     }
 
@@ -134,18 +122,20 @@ impl MatmulConv1d {
         Ok(Self {
             weight: Weight::new(flatten(w)),
             bias: conv.bias.as_ref().map(|b| b.val()),
-            kernel: k,
-            stride: 1,
-            padding: (edge, edge + conv.padding_out),
-            upsample: conv.stride - 1,
+            geometry: Geometry {
+                kernel: k,
+                stride: 1,
+                left: edge,
+                right: edge + conv.padding_out,
+                upsample: conv.stride - 1,
+            },
         })
     }
 
     /// `[B, C_in, T] -> [B, C_out, T_out]`.
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
-        let geometry = Geometry::of(self);
-        match self.fused(&x, geometry) {
-            Some(bias) => matmul_conv1d(x, self.weight.tensor.clone(), bias.clone(), geometry),
+        match self.fused(&x) {
+            Some(bias) => matmul_conv1d(x, self.weight.tensor.clone(), bias.clone(), self.geometry),
             None => self.forward_burn_ops(x),
         }
     }
@@ -155,20 +145,18 @@ impl MatmulConv1d {
     fn forward_burn_ops(&self, x: Tensor<3>) -> Tensor<3> {
         let device = x.device();
         let [b, c, t] = x.dims();
-        let (x, t) = match self.upsample {
-            0 => (x, t),
+        let g = self.geometry;
+        let (spread, t_out) = g.lengths(t);
+        let x = match g.upsample {
+            0 => x,
             z => {
                 let parts = std::iter::once(x.clone().unsqueeze_dim::<4>(3))
                     .chain((0..z).map(|_| Tensor::zeros([b, c, t, 1], &device)))
                     .collect();
-                let spread = Tensor::cat(parts, 3).reshape([b, c, t * (z + 1)]);
-                let len = t * (z + 1) - z;
-                (spread.narrow(2, 0, len), len)
+                Tensor::cat(parts, 3).reshape([b, c, t * (z + 1)]).narrow(2, 0, spread)
             }
         };
-        let (k, s) = (self.kernel, self.stride);
-        let (l, r) = self.padding;
-        let t_out = (t + l + r - k) / s + 1;
+        let (k, s, l, r) = (g.kernel, g.stride, g.left, g.right);
         // Extra zeros on the right so every shifted copy spans t_out * s samples.
         let right = r + (s - 1);
         let mut parts = vec![];
@@ -208,10 +196,10 @@ impl MatmulConv1d {
 
     /// The bias, where [`matmul_conv1d`] computes this product: on a CPU device in f32, with a
     /// bias, unless the host product reads `W'` (sampling, at most [`MAX_SKINNY_N`] columns).
-    fn fused(&self, x: &Tensor<3>, geometry: Geometry) -> Option<&Tensor<1>> {
+    fn fused(&self, x: &Tensor<3>) -> Option<&Tensor<1>> {
         let cpu = is_cpu(&x.device()) && x.dtype() == DType::F32;
         let [b, _, t] = x.dims();
-        let columns = b * geometry.lengths(t).1;
+        let columns = b * self.geometry.lengths(t).1;
         let tracked = x.is_tracked() || self.weight.tensor.is_tracked();
         let skinny = !tracked && columns <= MAX_SKINNY_N && self.weight.host().is_some();
         self.bias.as_ref().filter(|_| cpu && !skinny)
@@ -400,7 +388,7 @@ mod tests {
                     [y, x.grad(&g).unwrap(), weight.val().grad(&g).unwrap(), gb].map(bits)
                 };
                 let m = make();
-                assert!(m.fused(&x, Geometry::of(&m)).is_some(), "training takes the fused op");
+                assert!(m.fused(&x).is_some(), "training takes the fused op");
                 let fused = run(m.forward(x.clone()));
                 let composed = run(make().forward_burn_ops(x.clone()));
                 for (what, (a, b)) in ["output", "input grad", "weight grad", "bias grad"]
@@ -413,8 +401,8 @@ mod tests {
                         differ,
                         0,
                         "{d:?} k{} s{}: {what}: {differ} of {} differ",
-                        m.kernel,
-                        m.stride,
+                        m.geometry.kernel,
+                        m.geometry.stride,
                         a.len()
                     );
                 }

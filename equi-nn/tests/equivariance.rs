@@ -193,6 +193,40 @@ fn encoder_is_equivariant_and_its_export_matches() {
     assert!(err < 1e-5, "export differs by {err:.2e}");
 }
 
+#[test]
+fn keypoints_are_regular_fields_and_their_export_matches() {
+    let dev = device();
+    let enc = EquiResNetEncoderConfig::cpu().with_keypoint_fields(3).init(&dev).unwrap();
+    assert_eq!(enc.output().dim(), (32 + 6) * 8);
+    let x = random([2, 3, 76, 76], &dev);
+    // Sharpen the keypoint maps so that their positions move with the image.
+    let enc = enc.map(&mut RandomiseTrainable);
+    let y = enc.encode(x.clone()).unwrap();
+    let keypoints = y.clone().narrow(1, 32 * 8, 6 * 8);
+    // The keypoints alone (the head's features are far larger): g moves them as 6 regular fields.
+    let group = Group::cyclic(8).unwrap();
+    for g in exact_elements(group) {
+        let lhs = enc.encode(transform_image(x.clone(), group, g)).unwrap().narrow(1, 256, 48);
+        let rhs = GeometricTensor::new(
+            keypoints.clone().reshape([2, 48, 1, 1]),
+            FieldType::regular(group, 6),
+        )
+        .unwrap()
+        .transform(g)
+        .unwrap()
+        .tensor
+        .reshape([2, 48]);
+        let err = (lhs - rhs).abs().max().into_scalar::<f32>();
+        assert!(err < 1e-5, "keypoints under {g:?}: {err:.2e}");
+    }
+    let err = encoder_equivariance_error(&enc, &x);
+    assert!(err < 1e-5, "{err:.2e}");
+    assert!(keypoints.clone().abs().max().into_scalar::<f32>() <= 1.0 + 1e-6);
+    assert!(keypoints.abs().sum().into_scalar::<f32>() > 1e-3, "keypoints all at the centre");
+    let err = (enc.export().forward(x) - y).abs().max().into_scalar::<f32>();
+    assert!(err < 1e-5, "export differs by {err:.2e}");
+}
+
 /// `max over the exact elements g of |encode(g x) - g encode(x)| / |encode(x)|`.
 fn encoder_equivariance_error(enc: &equi_nn::encoder::EquiResNetEncoder, x: &Tensor<4>) -> f32 {
     let group = Group::cyclic(8).unwrap();

@@ -10,11 +10,13 @@
 //! widths differ), ReLU.
 //! ```
 //!
-//! Two options not in the paper: with `zero_init_residual` every block starts as its shortcut,
+//! Three options not in the paper: with `zero_init_residual` every block starts as its shortcut,
 //! so the stem's features reach the head through max pools and 1x1 projections only at
 //! initialisation; with `batch_norm` an [`InnerBatchNorm`] follows the stem and each k3
 //! convolution, before its ReLU (and before the residual sum); `export()` folds it into the
-//! convolution's weights and bias.
+//! convolution's weights and bias; with `keypoint_fields` the features end with
+//! [`RegularKeypoints`] of the stem's map, softmax positions at the stem's resolution that the
+//! max pools of the stages do not blur.
 
 use burn::config::Config;
 use burn::module::Module;
@@ -25,6 +27,7 @@ use burn::tensor::ops::MaxPoolOptions;
 use burn::tensor::{Device, Tensor};
 use equi_core::Group;
 
+use super::regular_keypoints::{ExportedRegularKeypoints, RegularKeypoints};
 use super::{FeatureRepresentation, ImageEncoder};
 use crate::error::NnError;
 use crate::field_type::FieldType;
@@ -68,6 +71,10 @@ pub struct EquiResNetEncoderConfig {
     /// block begins as its shortcut: `relu(skip(x))` (the paper: He init everywhere).
     #[config(default = false)]
     pub zero_init_residual: bool,
+    /// Regular fields of equivariant spatial-softmax keypoints taken from the stem's map and
+    /// appended to the features, two regular fields each ([`RegularKeypoints`]; the paper: 0).
+    #[config(default = 0)]
+    pub keypoint_fields: usize,
 }
 
 /// One residual block on regular fields.
@@ -152,11 +159,14 @@ pub struct EquiResNetEncoder {
     pools: Vec<PointwiseMaxPool>,
     /// k3 head to the output fields.
     pub head: R2Conv,
+    /// Keypoints of the stem's map, when configured.
+    pub keypoints: Option<RegularKeypoints>,
     stem_relu: PointwiseNonlinearity,
     blocks_per_stage: usize,
     in_channels: usize,
     input_size: usize,
     group_order: usize,
+    /// Regular fields of the features: the head's and the keypoints'.
     out_fields: usize,
 }
 
@@ -232,7 +242,12 @@ impl EquiResNetEncoderConfig {
         } else {
             None
         };
+        let keypoints = match self.keypoint_fields {
+            0 => None,
+            k => Some(RegularKeypoints::new(stem_out.clone(), k, device)?),
+        };
         Ok(EquiResNetEncoder {
+            keypoints,
             stem,
             stem_norm,
             blocks,
@@ -243,7 +258,7 @@ impl EquiResNetEncoderConfig {
             in_channels: self.in_channels,
             input_size: self.input_size,
             group_order: self.group_order,
-            out_fields: self.out_fields,
+            out_fields: self.out_fields + 2 * self.keypoint_fields,
         })
     }
 }
@@ -310,17 +325,24 @@ impl EquiResNetEncoder {
                 .collect(),
             pools: self.pools.iter().map(|p| p.kernel_size()).collect(),
             head: self.head.export(),
+            keypoints: self.keypoints.as_ref().map(RegularKeypoints::export),
             blocks_per_stage: self.blocks_per_stage,
         }
     }
 }
 
 impl ImageEncoder for EquiResNetEncoder {
-    /// `[B, C, H, W] -> [B, out_fields * N]` (a global spatial max if the head leaves more than 1x1).
+    /// `[B, C, H, W] -> [B, (out_fields + 2 * keypoint_fields) * N]`: the head's features (a
+    /// global spatial max if the head leaves more than 1x1), then the stem's keypoints.
     fn encode(&self, images: Tensor<4>) -> crate::Result<Tensor<2>> {
-        let y = self.forward_map(images)?.tensor;
+        let mut maps = self.stage_maps(images)?;
+        let y = self.head.forward(maps.pop().expect("the stem map is always there"))?.tensor;
         let [b, c, _, _] = y.dims();
-        Ok(y.max_dims(&[2, 3]).reshape([b, c]))
+        let y = y.max_dims(&[2, 3]).reshape([b, c]);
+        Ok(match &self.keypoints {
+            Some(k) => Tensor::cat(vec![y, k.forward(maps.swap_remove(0))?], 1),
+            None => y,
+        })
     }
 
     fn output(&self) -> FeatureRepresentation {
@@ -343,6 +365,7 @@ pub struct ExportedEquiResNet {
     blocks: Vec<ExportedBlock>,
     pools: Vec<usize>,
     head: Conv2d,
+    keypoints: Option<ExportedRegularKeypoints>,
     blocks_per_stage: usize,
 }
 
@@ -350,6 +373,7 @@ impl ExportedEquiResNet {
     /// `[B, C, H, W] -> [B, features]`, the same function as the equivariant encoder.
     pub fn forward(&self, images: Tensor<4>) -> Tensor<2> {
         let mut x = relu(self.stem.forward(images));
+        let keypoints = self.keypoints.as_ref().map(|k| k.forward(x.clone()));
         for (i, b) in self.blocks.iter().enumerate() {
             let shortcut = match &b.skip {
                 Some(s) => s.forward(x.clone()),
@@ -363,6 +387,10 @@ impl ExportedEquiResNet {
         }
         let y = self.head.forward(x);
         let [b, c, _, _] = y.dims();
-        y.max_dims(&[2, 3]).reshape([b, c])
+        let y = y.max_dims(&[2, 3]).reshape([b, c]);
+        match keypoints {
+            Some(k) => Tensor::cat(vec![y, k], 1),
+            None => y,
+        }
     }
 }

@@ -4,6 +4,7 @@
 mod attention_pool;
 mod equi_resnet;
 mod pretrained_fa;
+mod regular_keypoints;
 mod resnet;
 mod resnet_cnn;
 mod spatial_softmax;
@@ -15,6 +16,7 @@ pub use equi_resnet::{
 pub use pretrained_fa::{
     PretrainedFaEncoder, PretrainedFaEncoderConfig, PretrainedTrunk, TrunkPooling,
 };
+pub use regular_keypoints::{ExportedRegularKeypoints, RegularKeypoints};
 pub use resnet::{BasicBlock, Downsample, Norm, NormKind, ResNet, ResNetConfig};
 pub use resnet_cnn::{ResNetCnnEncoder, ResNetCnnEncoderConfig};
 pub use spatial_softmax::SpatialSoftmax;

@@ -213,6 +213,10 @@ pub struct RunConfig {
     /// convolution at zero); older checkpoints, trained without, read as false.
     #[serde(default)]
     pub zero_init_residual: bool,
+    /// Regular fields of the equivariant encoder's stem keypoints (equivariant spatial
+    /// softmax), each appended to the features as two regular fields; older checkpoints read 0.
+    #[serde(default)]
+    pub equi_keypoints: usize,
     /// First-stage width of the CNN encoder (64 = ResNet-18).
     pub cnn_width: usize,
     /// DDPM training timesteps.
@@ -275,6 +279,7 @@ impl RunConfig {
                 step_embed_dim: 64,
                 equi_fields: vec![2, 2, 4, 8, 16, 32],
                 zero_init_residual: true,
+                equi_keypoints: 4,
                 cnn_width: 16,
                 train_timesteps: 100,
                 batch_size: 16,
@@ -300,6 +305,7 @@ impl RunConfig {
                 step_embed_dim: 128,
                 equi_fields: vec![8, 8, 16, 32, 64, 128],
                 zero_init_residual: false,
+                equi_keypoints: 0,
                 cnn_width: 64,
                 batch_size: 64,
                 data_parallel: 1,
@@ -457,6 +463,7 @@ mod tests {
         );
         assert_eq!(p.equi_fields, [8, 8, 16, 32, 64, 128]);
         assert_eq!((cpu.zero_init_residual, p.zero_init_residual), (true, false));
+        assert_eq!((cpu.equi_keypoints, p.equi_keypoints), (4, 0));
         assert_eq!((cpu.data_parallel, p.data_parallel), (2, 1));
     }
 
@@ -476,8 +483,9 @@ mod tests {
         }
         let mut old = serde_json::to_value(RunConfig::preset(Preset::Cpu)).unwrap();
         old.as_object_mut().unwrap().remove("data_parallel");
+        old.as_object_mut().unwrap().remove("equi_keypoints");
         let old: RunConfig = serde_json::from_value(old).unwrap();
-        assert_eq!(old.data_parallel, 1);
+        assert_eq!((old.data_parallel, old.equi_keypoints), (1, 0));
         for fields in [vec![2, 2, 4, 8, 16], vec![2, 0, 4, 8, 16, 32]] {
             let mut c = RunConfig::preset(Preset::Cpu);
             c.equi_fields = fields.clone();

@@ -196,6 +196,10 @@ struct Options {
     /// Regular fields of the equivariant encoder: stem, four stages, output, e.g. 2,2,4,8,16,32.
     #[arg(long, value_delimiter = ',')]
     equi_fields: Option<Vec<usize>>,
+    /// Keypoint fields of the equivariant encoder: softmax positions of the stem's map, in the
+    /// frame of each map, appended to the features (0: none, as in the paper).
+    #[arg(long)]
+    equi_keypoints: Option<usize>,
     /// Predicted steps per chunk.
     #[arg(long)]
     horizon: Option<usize>,
@@ -249,6 +253,7 @@ impl Options {
             eval_every,
             down_dims,
             equi_fields,
+            equi_keypoints,
             horizon,
             n_obs_steps,
             n_action_steps,
@@ -543,6 +548,8 @@ mod tests {
             "8,16",
             "--equi-fields",
             "1,2,2,3,3,4",
+            "--equi-keypoints",
+            "2",
             "--horizon",
             "12",
             "--n-obs-steps",
@@ -569,7 +576,7 @@ mod tests {
         assert_eq!((c.steps, c.batch_size, c.eval_episodes, c.eval_every), (20, 4, 5, 10));
         assert_eq!(c.data_parallel, 3);
         assert_eq!(c.down_dims, vec![8, 16]);
-        assert_eq!(c.equi_fields, vec![1, 2, 2, 3, 3, 4]);
+        assert_eq!((&c.equi_fields[..], c.equi_keypoints), (&[1, 2, 2, 3, 3, 4][..], 2));
         assert_eq!((c.horizon, c.n_obs_steps, c.n_action_steps, c.lr), (12, 2, 6, 5e-4));
         assert_eq!(c.prediction, PredictionKind::Sample);
         assert!(!c.zero_init_residual);

@@ -82,6 +82,7 @@ pub fn encoder(config: &RunConfig, device: &Device) -> Result<Encoder> {
                     .with_pools(pools_for(config.crop.saturating_sub(4)))
                     .with_out_fields(f[5])
                     .with_zero_init_residual(config.zero_init_residual)
+                    .with_keypoint_fields(config.equi_keypoints)
                     .init(device)
                     .map_err(nn)?,
             )

@@ -13,9 +13,9 @@
 
 use burn::module::Module;
 use burn::nn::conv::Conv2d;
-use burn::tensor::activation::softmax;
 use burn::tensor::{Device, Tensor, TensorData};
 
+use super::spatial_softmax::expected_positions;
 use crate::field_type::FieldType;
 use crate::geometric_tensor::GeometricTensor;
 use crate::r2conv::{R2Conv, R2ConvConfig};
@@ -71,18 +71,11 @@ impl ExportedRegularKeypoints {
 /// Softmax keypoints of `K * N` maps `[B, K * N, H, W]`, each turned into its map's frame:
 /// `[B, 2K * N]` as in the module docs.
 fn keypoints_in_field_frames(maps: Tensor<4>, group_order: usize) -> Tensor<2> {
-    let [b, c, h, w] = maps.dims();
+    let [b, c, _, _] = maps.dims();
     let (n, k) = (group_order, c / group_order);
     let device = maps.device();
-    let att = softmax(maps.reshape([b, c, h * w]), 2);
-    let lin = |len: usize| {
-        (0..len).map(move |i| if len == 1 { 0.0 } else { -1.0 + 2.0 * i as f32 / (len - 1) as f32 })
-    };
-    let px: Vec<f32> = (0..h).flat_map(|_| lin(w)).collect();
-    let py: Vec<f32> = lin(h).flat_map(|y| std::iter::repeat_n(y, w)).collect();
-    let pos = Tensor::<2>::from_data(TensorData::new([px, py].concat(), [2, h * w]), &device);
-    // [B, C, HW] x [HW, 2] -> [B, C, 2] -> [B, K, N, 2].
-    let p = att.matmul(pos.transpose().unsqueeze_dim::<3>(0)).reshape([b, k, n, 2]);
+    // [B, C, 2] -> [B, K, N, 2].
+    let p = expected_positions(maps).reshape([b, k, n, 2]);
     let (x, y) = (p.clone().narrow(3, 0, 1), p.narrow(3, 1, 1));
     let angle = |j: usize| std::f32::consts::TAU * j as f32 / n as f32;
     let trig = |f: fn(f32) -> f32| {

@@ -23,16 +23,22 @@ impl SpatialSoftmax {
     /// `[B, C, H, W] -> [B, 2K]`.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<2> {
         let maps = self.conv.forward(x);
-        let [b, k, h, w] = maps.dims();
-        let att = softmax(maps.reshape([b, k, h * w]), 2);
-        let lin = |n: usize| {
-            (0..n).map(move |i| if n == 1 { 0.0 } else { -1.0 + 2.0 * i as f32 / (n - 1) as f32 })
-        };
-        let px: Vec<f32> = (0..h).flat_map(|_| lin(w)).collect();
-        let py: Vec<f32> = lin(h).flat_map(|y| std::iter::repeat_n(y, w)).collect();
-        let pos =
-            Tensor::<2>::from_data(TensorData::new([px, py].concat(), [2, h * w]), &att.device());
-        // [B, K, HW] x [HW, 2] -> [B, K, 2].
-        att.matmul(pos.transpose().unsqueeze_dim::<3>(0)).reshape([b, 2 * k])
+        let [b, k, _, _] = maps.dims();
+        expected_positions(maps).reshape([b, 2 * k])
     }
+}
+
+/// The softmax-weighted mean pixel position of each map, `[B, K, H, W] -> [B, K, 2]`: x along
+/// the columns, y along the rows, both in [-1, 1] about the image centre.
+pub(crate) fn expected_positions(maps: Tensor<4>) -> Tensor<3> {
+    let [b, k, h, w] = maps.dims();
+    let att = softmax(maps.reshape([b, k, h * w]), 2);
+    let lin = |n: usize| {
+        (0..n).map(move |i| if n == 1 { 0.0 } else { -1.0 + 2.0 * i as f32 / (n - 1) as f32 })
+    };
+    let px: Vec<f32> = (0..h).flat_map(|_| lin(w)).collect();
+    let py: Vec<f32> = lin(h).flat_map(|y| std::iter::repeat_n(y, w)).collect();
+    let pos = Tensor::<2>::from_data(TensorData::new([px, py].concat(), [2, h * w]), &att.device());
+    // [B, K, HW] x [HW, 2] -> [B, K, 2].
+    att.matmul(pos.transpose().unsqueeze_dim::<3>(0))
 }

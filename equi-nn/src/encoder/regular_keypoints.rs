@@ -16,6 +16,7 @@ use burn::nn::conv::Conv2d;
 use burn::tensor::{Device, Tensor, TensorData};
 
 use super::spatial_softmax::expected_positions;
+use crate::error::NnError;
 use crate::field_type::FieldType;
 use crate::geometric_tensor::GeometricTensor;
 use crate::r2conv::{R2Conv, R2ConvConfig};
@@ -28,9 +29,17 @@ pub struct RegularKeypoints {
 }
 
 impl RegularKeypoints {
-    /// `in_type` (regular fields of C_N) to `keypoint_fields` regular keypoint fields.
+    /// Any field type of C_N in, `keypoint_fields` regular keypoint fields out; errors for D_N
+    /// (a reflection would also flip `y'`, which these fields do not model).
     pub fn new(in_type: FieldType, keypoint_fields: usize, device: &Device) -> crate::Result<Self> {
-        let out = FieldType::regular(in_type.group(), keypoint_fields);
+        let group = in_type.group();
+        if group.has_reflections() {
+            return Err(NnError::Config {
+                layer: "RegularKeypoints".into(),
+                reason: format!("keypoints are defined for C_N only, got {group}"),
+            });
+        }
+        let out = FieldType::regular(group, keypoint_fields);
         Ok(Self { conv: R2ConvConfig::new(in_type, out, 1).init(device)? })
     }
 
@@ -93,6 +102,16 @@ fn keypoints_in_field_frames(maps: Tensor<4>, group_order: usize) -> Tensor<2> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use equi_core::Group;
+
+    #[test]
+    fn dihedral_fields_are_refused_by_name() {
+        let d4 = FieldType::regular(Group::dihedral(4).unwrap(), 1);
+        let e = RegularKeypoints::new(d4, 1, &Device::flex()).unwrap_err().to_string();
+        assert!(e.contains("RegularKeypoints") && e.contains("C_N only"), "{e}");
+        let c4 = FieldType::regular(Group::cyclic(4).unwrap(), 1);
+        assert_eq!(RegularKeypoints::new(c4, 3, &Device::flex()).unwrap().dim(), 24);
+    }
 
     /// A sharp peak at column 3, row 1 of a 5x5 map sits at p = (0.5, -0.5); map `j` of a C4
     /// field reports it as `R(theta_j) p`.

@@ -172,19 +172,10 @@ fn export_gives_the_same_output() {
 fn encoder_is_equivariant_and_its_export_matches() {
     let dev = device();
     let enc = EquiResNetEncoderConfig::cpu().init(&dev).unwrap();
-    let group = Group::cyclic(8).unwrap();
     let x = random([2, 3, 76, 76], &dev);
     let y = enc.encode(x.clone()).unwrap();
     assert_eq!(y.dims(), [2, 32 * 8]);
-    let fields = FieldType::regular(group, 32);
-    for g in exact_elements(group) {
-        let gx = transform_image(x.clone(), group, g);
-        let lhs = enc.encode(gx).unwrap().reshape([2, 256, 1, 1]);
-        let rhs = GeometricTensor::new(y.clone().reshape([2, 256, 1, 1]), fields.clone())
-            .unwrap()
-            .transform(g)
-            .unwrap()
-            .tensor;
+    for (g, lhs, rhs) in transformed_features(&enc, &x) {
         let err = rel_err(lhs, rhs);
         assert!(err < 1e-5, "{g:?}: {err:.2e}");
     }
@@ -204,19 +195,9 @@ fn keypoints_are_regular_fields_and_their_export_matches() {
     let y = enc.encode(x.clone()).unwrap();
     let keypoints = y.clone().narrow(1, 32 * 8, 6 * 8);
     // The keypoints alone (the head's features are far larger): g moves them as 6 regular fields.
-    let group = Group::cyclic(8).unwrap();
-    for g in exact_elements(group) {
-        let lhs = enc.encode(transform_image(x.clone(), group, g)).unwrap().narrow(1, 256, 48);
-        let rhs = GeometricTensor::new(
-            keypoints.clone().reshape([2, 48, 1, 1]),
-            FieldType::regular(group, 6),
-        )
-        .unwrap()
-        .transform(g)
-        .unwrap()
-        .tensor
-        .reshape([2, 48]);
-        let err = (lhs - rhs).abs().max().into_scalar::<f32>();
+    for (g, lhs, rhs) in transformed_features(&enc, &x) {
+        let err =
+            (lhs.narrow(1, 256, 48) - rhs.narrow(1, 256, 48)).abs().max().into_scalar::<f32>();
         assert!(err < 1e-5, "keypoints under {g:?}: {err:.2e}");
     }
     let err = encoder_equivariance_error(&enc, &x);
@@ -227,22 +208,33 @@ fn keypoints_are_regular_fields_and_their_export_matches() {
     assert!(err < 1e-5, "export differs by {err:.2e}");
 }
 
-/// `max over the exact elements g of |encode(g x) - g encode(x)| / |encode(x)|`.
-fn encoder_equivariance_error(enc: &equi_nn::encoder::EquiResNetEncoder, x: &Tensor<4>) -> f32 {
+/// `(g, encode(g x), g encode(x))` for the exact elements g of C8, features as `[B, C, 1, 1]`
+/// regular fields.
+fn transformed_features(
+    enc: &equi_nn::encoder::EquiResNetEncoder,
+    x: &Tensor<4>,
+) -> Vec<(GroupElement, Tensor<4>, Tensor<4>)> {
     let group = Group::cyclic(8).unwrap();
     let y = enc.encode(x.clone()).unwrap();
     let [b, c] = y.dims();
     let fields = FieldType::regular(group, c / 8);
-    let errors = exact_elements(group).into_iter().map(|g| {
-        let lhs = enc.encode(transform_image(x.clone(), group, g)).unwrap().reshape([b, c, 1, 1]);
-        let rhs = GeometricTensor::new(y.clone().reshape([b, c, 1, 1]), fields.clone())
-            .unwrap()
-            .transform(g)
-            .unwrap()
-            .tensor;
-        rel_err(lhs, rhs)
-    });
-    errors.fold(0.0, f32::max)
+    let features = GeometricTensor::new(y.reshape([b, c, 1, 1]), fields).unwrap();
+    exact_elements(group)
+        .into_iter()
+        .map(|g| {
+            let lhs =
+                enc.encode(transform_image(x.clone(), group, g)).unwrap().reshape([b, c, 1, 1]);
+            (g, lhs, features.transform(g).unwrap().tensor)
+        })
+        .collect()
+}
+
+/// `max over the exact elements g of |encode(g x) - g encode(x)| / |encode(x)|`.
+fn encoder_equivariance_error(enc: &equi_nn::encoder::EquiResNetEncoder, x: &Tensor<4>) -> f32 {
+    transformed_features(enc, x)
+        .into_iter()
+        .map(|(_, lhs, rhs)| rel_err(lhs, rhs))
+        .fold(0.0, f32::max)
 }
 
 /// Fills every trainable parameter with random values; buffers such as batch-norm running

@@ -372,6 +372,15 @@ impl RunConfig {
                 self.n_obs_steps + self.n_action_steps - 1
             ));
         }
+        if self.actions == ActionKind::Abs
+            && self.proprio == ProprioKind::GripperRelative
+            && self.observation == ObservationKind::InHand
+        {
+            return bad("absolute actions with the eye-in-hand camera only and gripper-relative \
+                 proprioception: nothing the policy sees tells where the gripper is in the world \
+                 (use --proprio world, as Diffusion Policy does)"
+                .into());
+        }
         if ![1, 2, 4, 8, 16].contains(&self.group_order) {
             return bad(format!("group order {} is not one of 1, 2, 4, 8, 16", self.group_order));
         }
@@ -492,6 +501,12 @@ mod tests {
             let e = c.validate().unwrap_err().to_string();
             assert!(e.contains(&format!("equi fields {fields:?}")), "{e}");
         }
+        let mut c = RunConfig::preset(Preset::Cpu);
+        c.actions = ActionKind::Abs;
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("absolute actions") && e.contains("--proprio world"), "{e}");
+        c.proprio = ProprioKind::World;
+        c.validate().unwrap();
         let mut c = RunConfig::preset(Preset::Cpu);
         c.pretrained = Some("/no/weights.pth".into());
         assert!(c.validate().unwrap_err().to_string().contains("needs --encoder pretrain"));

@@ -85,7 +85,8 @@ enum Command {
     Sweep {
         #[command(flatten)]
         opts: Options,
-        /// Methods as ACTIONS:ENCODER[:OBSERVATION], e.g. rel:equi abs:cnn rel:cnn.
+        /// Methods as ACTIONS:ENCODER[:OBSERVATION], e.g. rel:equi abs:cnn rel:cnn (abs methods
+        /// take world-frame proprioception, as Diffusion Policy does).
         #[arg(long, num_args = 1.., default_values_t = ["rel:equi".to_string(), "abs:cnn".to_string(), "rel:cnn".to_string()])]
         methods: Vec<String>,
         /// Seeds per method.
@@ -139,7 +140,7 @@ struct Options {
     /// Cameras.
     #[arg(long, value_enum)]
     observation: Option<ObservationKind>,
-    /// Proprioception frame.
+    /// Proprioception frame (default: the preset's; world with --actions abs).
     #[arg(long, value_enum)]
     proprio: Option<ProprioKind>,
     /// Eye-in-hand field of view in degrees.
@@ -275,6 +276,9 @@ impl Options {
         }
         if let Some(l) = self.level {
             c.task.level = l;
+        }
+        if self.proprio.is_none() && c.actions == ActionKind::Abs {
+            c.proprio = ProprioKind::World;
         }
         c.validate()?;
         Ok(c)
@@ -581,5 +585,22 @@ mod tests {
         assert_eq!(c.prediction, PredictionKind::Sample);
         assert!(!c.zero_init_residual);
         assert_eq!(c.env().in_hand.fov_deg, 90.0);
+    }
+
+    #[test]
+    fn absolute_actions_default_to_world_proprioception() {
+        let config = |args: &[&str]| {
+            let cli = Cli::parse_from([&["mimicgen_policy", "train"], args].concat());
+            let Some(Command::Train(a)) = cli.command else { panic!("train expected") };
+            a.opts.config()
+        };
+        assert_eq!(config(&[]).unwrap().proprio, ProprioKind::GripperRelative);
+        assert_eq!(config(&["--actions", "abs"]).unwrap().proprio, ProprioKind::World);
+        let e = config(&["--actions", "abs", "--proprio", "gripper-relative"]).unwrap_err();
+        assert!(e.to_string().contains("--proprio world"), "{e}");
+        let base = RunConfig::preset(Preset::Cpu);
+        let proprio = |m| pipeline::method_config(&base, m).unwrap().proprio;
+        assert_eq!(proprio("abs:cnn"), ProprioKind::World);
+        assert_eq!(proprio("rel:cnn"), ProprioKind::GripperRelative);
     }
 }

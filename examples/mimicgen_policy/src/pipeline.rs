@@ -415,7 +415,9 @@ pub fn resolve_checkpoint(path: &Path) -> Result<PathBuf> {
     Ok(path.join(name.trim()))
 }
 
-/// Parses a sweep method `ACTIONS:ENCODER[:OBSERVATION]` into `base` with those choices.
+/// Parses a sweep method `ACTIONS:ENCODER[:OBSERVATION]` into `base` with those choices; `abs`
+/// methods take world-frame proprioception (Diffusion Policy's), the only one that tells an
+/// absolute policy where the gripper is.
 pub fn method_config(base: &RunConfig, method: &str) -> Result<RunConfig> {
     use clap::ValueEnum;
     let parts: Vec<&str> = method.split(':').collect();
@@ -435,6 +437,9 @@ pub fn method_config(base: &RunConfig, method: &str) -> Result<RunConfig> {
     if let Some(o) = parts.get(2) {
         c.observation =
             crate::config::ObservationKind::from_str(o, true).map_err(|_| bad("observation", o))?;
+    }
+    if c.actions == crate::config::ActionKind::Abs {
+        c.proprio = crate::config::ProprioKind::World;
     }
     c.validate()?;
     Ok(c)

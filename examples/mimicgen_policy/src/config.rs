@@ -253,6 +253,15 @@ pub struct RunConfig {
 }
 
 impl RunConfig {
+    /// Sets the action representation; `abs` also takes world-frame proprioception (Diffusion
+    /// Policy's), the only one that tells an absolute policy where the gripper is.
+    pub fn set_actions(&mut self, actions: ActionKind) {
+        self.actions = actions;
+        if actions == ActionKind::Abs {
+            self.proprio = ProprioKind::World;
+        }
+    }
+
     /// The preset's values for the default study choice (relative trajectory, C8 equivariant
     /// encoder, eye-in-hand only) on Stack D1.
     pub fn preset(preset: Preset) -> Self {

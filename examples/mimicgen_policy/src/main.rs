@@ -229,6 +229,9 @@ fn parse_level(s: &str) -> std::result::Result<Level, String> {
 impl Options {
     fn config(&self) -> Result<RunConfig> {
         let mut c = RunConfig::preset(self.preset);
+        if let Some(a) = self.actions {
+            c.set_actions(a);
+        }
         macro_rules! set {
             ($($f:ident),*) => { $( if let Some(v) = self.$f.clone() { c.$f = v; } )* };
         }
@@ -236,7 +239,6 @@ impl Options {
             demos,
             seed,
             encoder,
-            actions,
             observation,
             proprio,
             fov_deg,
@@ -276,9 +278,6 @@ impl Options {
         }
         if let Some(l) = self.level {
             c.task.level = l;
-        }
-        if self.proprio.is_none() && c.actions == ActionKind::Abs {
-            c.proprio = ProprioKind::World;
         }
         c.validate()?;
         Ok(c)

@@ -415,9 +415,8 @@ pub fn resolve_checkpoint(path: &Path) -> Result<PathBuf> {
     Ok(path.join(name.trim()))
 }
 
-/// Parses a sweep method `ACTIONS:ENCODER[:OBSERVATION]` into `base` with those choices; `abs`
-/// methods take world-frame proprioception (Diffusion Policy's), the only one that tells an
-/// absolute policy where the gripper is.
+/// Parses a sweep method `ACTIONS:ENCODER[:OBSERVATION]` into `base` with those choices (`abs`
+/// with world-frame proprioception, see [`RunConfig::set_actions`]).
 pub fn method_config(base: &RunConfig, method: &str) -> Result<RunConfig> {
     use clap::ValueEnum;
     let parts: Vec<&str> = method.split(':').collect();
@@ -430,16 +429,15 @@ pub fn method_config(base: &RunConfig, method: &str) -> Result<RunConfig> {
         )));
     }
     let mut c = base.clone();
-    c.actions = crate::config::ActionKind::from_str(parts[0], true)
-        .map_err(|_| bad("action representation", parts[0]))?;
+    c.set_actions(
+        crate::config::ActionKind::from_str(parts[0], true)
+            .map_err(|_| bad("action representation", parts[0]))?,
+    );
     c.encoder = crate::config::EncoderKind::from_str(parts[1], true)
         .map_err(|_| bad("encoder", parts[1]))?;
     if let Some(o) = parts.get(2) {
         c.observation =
             crate::config::ObservationKind::from_str(o, true).map_err(|_| bad("observation", o))?;
-    }
-    if c.actions == crate::config::ActionKind::Abs {
-        c.proprio = crate::config::ProprioKind::World;
     }
     c.validate()?;
     Ok(c)

@@ -159,21 +159,43 @@ fn read_evals(dir: &Path) -> Vec<EvalPoint> {
         .unwrap_or_default()
 }
 
-/// Refuses a folder that already holds a run of another configuration.
+/// Refuses a folder that already holds a run of another configuration, then writes
+/// `config.json` into it.
 pub fn claim_dir(dir: &Path, config: &RunConfig) -> Result<()> {
-    let path = dir.join("config.json");
-    if path.is_file() {
-        let old = RunConfig::load(&path)?;
-        if &old != config {
-            return Err(Error::Invalid(format!(
-                "{} holds a run of another configuration ({}); pick another --out or delete it",
-                dir.display(),
-                old.method()
-            )));
-        }
-    }
+    check_dir(dir, config)?;
     std::fs::create_dir_all(dir).map_err(|source| Error::Io { path: dir.into(), source })?;
-    config.save(&path)
+    config.save(&dir.join("config.json"))
+}
+
+/// Refuses a run folder whose `config.json` is another configuration, naming the first field
+/// that differs; a folder without one passes.
+fn check_dir(dir: &Path, config: &RunConfig) -> Result<()> {
+    let path = dir.join("config.json");
+    if !path.is_file() {
+        return Ok(());
+    }
+    let old = RunConfig::load(&path)?;
+    if &old == config {
+        return Ok(());
+    }
+    let (a, b) = (serde_json::to_value(&old), serde_json::to_value(config));
+    let field = match (a, b) {
+        (Ok(serde_json::Value::Object(a)), Ok(b)) => {
+            a.iter().find(|(k, v)| b.get(k.as_str()) != Some(v)).map(|(k, v)| {
+                format!(
+                    ", {k} {v} against {}",
+                    b.get(k.as_str()).unwrap_or(&serde_json::Value::Null)
+                )
+            })
+        }
+        _ => None,
+    };
+    Err(Error::Invalid(format!(
+        "{} holds a run of another configuration ({}{}); pick another --out or delete it",
+        dir.display(),
+        old.method(),
+        field.unwrap_or_default()
+    )))
 }
 
 /// Generate (unless `dataset` is given), train with evaluations, evaluate, and write the
@@ -444,7 +466,8 @@ pub fn method_config(base: &RunConfig, method: &str) -> Result<RunConfig> {
 }
 
 /// Runs every method over `seeds` seeds into `out/<method>/seed-<k>`, skipping cells whose
-/// `summary.json` exists (the sweep resumes), and rewrites `table.md` and `success.png` after
+/// `summary.json` exists (the sweep resumes; a cell of another configuration is refused by
+/// name), and rewrites `table.md` and `success.png` after
 /// each cell: mean success and standard error per method.
 pub fn sweep(base: &RunConfig, methods: &[String], seeds: u64, out: &Path) -> Result<()> {
     let configs: Vec<RunConfig> =
@@ -455,6 +478,8 @@ pub fn sweep(base: &RunConfig, methods: &[String], seeds: u64, out: &Path) -> Re
             let mut c = c.clone();
             c.seed = base.seed + seed;
             let dir = out.join(c.method()).join(format!("seed-{}", c.seed));
+            // A finished cell counts only if it ran this configuration.
+            check_dir(&dir, &c)?;
             if !dir.join("summary.json").is_file() {
                 eprintln!("sweep: {} seed {}", c.method(), c.seed);
                 run(&c, None, &dir, true)?;

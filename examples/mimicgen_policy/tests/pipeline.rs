@@ -282,6 +282,16 @@ fn a_sweep_writes_its_table_and_chart_and_resumes_without_rerunning() {
         stderr(&o)
     );
     assert_eq!(std::fs::metadata(&summary).unwrap().modified().unwrap(), stamp);
+    // A finished cell of other options is refused by name, not taken as done.
+    let o = bin(&[&args[..], &["--lr", "0.0005"]].concat());
+    let e = stderr(&o);
+    assert!(
+        !o.status.success()
+            && e.contains("rel-cnn-in-hand/seed-0 holds a run of another configuration")
+            && e.contains("lr 0.001 against 0.0005"),
+        "{e}"
+    );
+    assert_eq!(std::fs::metadata(&summary).unwrap().modified().unwrap(), stamp);
     let o = bin(&["sweep", "--out", out, "--methods", "rel:vit"]);
     assert!(!o.status.success() && stderr(&o).contains("unknown encoder 'vit'"), "{}", stderr(&o));
     let _ = std::fs::remove_dir_all(&dir);

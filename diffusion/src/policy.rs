@@ -214,6 +214,18 @@ fn ddim_for(s: &DdpmSchedulerConfig, sampler: Sampler) -> crate::Result<Option<D
     })
 }
 
+/// `x: [B, ...]` with every row repeated `k` times in place: `[k B, ...]`, row `k i + j` is
+/// row `i` (`k = 1` returns `x` itself).
+fn repeat_rows<const D: usize>(x: Tensor<D>, k: usize) -> Tensor<D> {
+    if k == 1 {
+        return x;
+    }
+    let dims = x.dims();
+    let mut out = dims;
+    out[0] *= k;
+    x.reshape([dims[0], 1, dims[1..].iter().product()]).repeat_dim(1, k).reshape(out)
+}
+
 fn check_finite<const D: usize>(what: &str, t: &Tensor<D>) -> crate::Result<()> {
     let bad = t.clone().is_nan().any().into_scalar::<bool>()
         || t.clone().abs().max().into_scalar::<f32>().is_infinite();
@@ -289,8 +301,9 @@ impl<E: ImageEncoder + Module> DiffusionPolicy<E> {
     }
 
     /// The denoising loss with given draws: `mean((unet(add_noise(x0, noise, t)) - target)^2)`
-    /// over `[B, horizon, A]`, the target being `noise` or `x0`; `noise: [B, horizon, A]`,
-    /// `timesteps: [B]`.
+    /// over `[K B, horizon, A]`, the target being `noise` or `x0`; `noise: [K B, horizon, A]`,
+    /// `timesteps: [K B]`, sample-major (rows `K i .. K i + K` are sample `i`'s `K` draws,
+    /// which share its observation's condition, computed once).
     pub fn loss_with(
         &self,
         obs: &ObservationBatch,
@@ -310,11 +323,13 @@ impl<E: ImageEncoder + Module> DiffusionPolicy<E> {
                 ),
             ));
         }
-        if noise.dims() != [b, t, a] || timesteps.len() != b {
+        let k = noise.dims()[0] / b.max(1);
+        if k == 0 || noise.dims() != [k * b, t, a] || timesteps.len() != k * b {
             return Err(shape_err(
                 "DiffusionPolicy noise",
                 format!(
-                    "noise {:?} and {} timesteps for actions {:?}",
+                    "noise {:?} and {} timesteps for actions {:?}: expected [K B, {t}, {a}] \
+                     and K B timesteps",
                     noise.dims(),
                     timesteps.len(),
                     [b, t, a]
@@ -322,8 +337,8 @@ impl<E: ImageEncoder + Module> DiffusionPolicy<E> {
             ));
         }
         check_finite("DiffusionPolicy actions", &actions)?;
-        let cond = self.global_condition(obs)?;
-        let x0 = self.action_normalizer.normalize(actions)?;
+        let cond = repeat_rows(self.global_condition(obs)?, k);
+        let x0 = repeat_rows(self.action_normalizer.normalize(actions)?, k);
         let noisy = self.scheduler.add_noise(x0.clone(), noise.clone(), timesteps)?;
         let tf: Vec<f32> = timesteps.iter().map(|&t| t as f32).collect();
         let pred = self.unet.forward(noisy, &tf, Some(cond))?;

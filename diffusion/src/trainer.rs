@@ -49,6 +49,10 @@ pub struct TrainerConfig {
     /// Linear warm-up steps from 0.
     #[config(default = 500)]
     pub warmup_steps: usize,
+    /// Noise draws (noise and timestep) per training window: the loss averages the `K` draws,
+    /// and the observation is encoded once for all of them (1: Diffusion Policy's).
+    #[config(default = 1)]
+    pub noise_samples: usize,
     /// Global gradient-norm clipping.
     pub max_grad_norm: Option<f64>,
     /// EMA schedule.
@@ -255,12 +259,16 @@ impl<E: ImageEncoder + Module + ModuleDisplay> Trainer<E> {
                 reason: format!("{observations} observations for {b} action windows"),
             });
         }
-        let (noise, timesteps) = self.policy.draw_noise(b, &self.device);
+        let k = self.config.noise_samples.max(1);
+        let (noise, timesteps) = self.policy.draw_noise(b * k, &self.device);
         let jobs: Vec<_> = part_bounds(b, self.data_parallel)
             .map(|(start, len)| {
                 let part = |t: Tensor<3>| t.narrow(0, start, len);
                 let obs = obs.narrow(start, len);
-                let draws = (part(noise.clone()), timesteps[start..start + len].to_vec());
+                let draws = (
+                    noise.clone().narrow(0, k * start, k * len),
+                    timesteps[k * start..k * (start + len)].to_vec(),
+                );
                 let weight = len as f32 / b as f32;
                 (self.replica(), obs, part(actions.clone()), draws, weight)
             })

@@ -155,3 +155,50 @@ fn sampling_in_parts_gives_every_sample_the_whole_batchs_draws() {
         }
     }
 }
+
+#[test]
+fn several_noise_draws_per_window_average_their_losses() {
+    let _turn = GENERATOR.lock().unwrap_or_else(|e| e.into_inner());
+    use burn::tensor::TensorData;
+    let device = Device::flex();
+    let fit = |lo, hi| LinearNormalizer::fit(&[lo, hi], 1, &[NormalizerMode::Range], &device);
+    let policy = config()
+        .init(Blind { features: 1 }, fit(-1.0, 1.0).unwrap(), fit(-1.0, 1.0).unwrap(), &device)
+        .unwrap();
+    // Each window its own proprioception and actions, so a draw paired with another window's
+    // condition or target would give another loss.
+    let (b, k) = (3, 2);
+    let proprio: Vec<f32> = (0..b).map(|i| i as f32 - 1.0).collect();
+    let obs = ObservationBatch {
+        images: Tensor::zeros([b, 1, 1, 2, 2], &device),
+        proprio: Tensor::from_data(TensorData::new(proprio, [b, 1, 1]), &device),
+    };
+    let acts: Vec<f32> = (0..b * 4).map(|i| ((i as f64 * 0.37).sin()) as f32).collect();
+    let actions = Tensor::<3>::from_data(TensorData::new(acts, [b, 4, 1]), &device);
+    let v: Vec<f32> =
+        (0..k * b * 4).map(|i| ((i as f64 * 0.618).fract() * 4.0 - 2.0) as f32).collect();
+    let noise = Tensor::<3>::from_data(TensorData::new(v, [k * b, 4, 1]), &device);
+    let timesteps = [3, 40, 17, 8, 29, 49];
+    let loss = |noise: Tensor<3>, ts: &[usize]| -> f32 {
+        policy.loss_with(&obs, actions.clone(), noise, ts).unwrap().into_scalar()
+    };
+    let both = loss(noise.clone(), &timesteps);
+    // Draw j of window i is row k i + j.
+    let single: Vec<f32> = (0..k)
+        .map(|j| {
+            let rows: Vec<i64> = (0..b).map(|i| (k * i + j) as i64).collect();
+            let idx = Tensor::<1, burn::tensor::Int>::from_data(
+                TensorData::new(rows.clone(), [b]),
+                &device,
+            );
+            let ts: Vec<usize> = rows.iter().map(|&r| timesteps[r as usize]).collect();
+            loss(noise.clone().select(0, idx), &ts)
+        })
+        .collect();
+    assert!((single[0] - single[1]).abs() > 1e-3, "draws too alike: {single:?}");
+    let mean = (single[0] + single[1]) / 2.0;
+    assert!((both - mean).abs() <= 1e-5 * mean.abs().max(1.0), "{both} vs {mean} ({single:?})");
+    // Rows that are not a whole number of draws per window are refused.
+    let e = policy.loss_with(&obs, actions.clone(), noise.narrow(0, 0, 5), &timesteps[..5]);
+    assert!(e.unwrap_err().to_string().contains("noise [5, 4, 1] and 5 timesteps"));
+}

@@ -175,30 +175,38 @@ fn data_parallel_parts_train_as_the_whole_batch() {
     let init = common::config()
         .init(common::Blind { features: 1 }, fit(-1.0, 1.0), fit(-1.0, 1.0), &device)
         .unwrap();
-    let run = |parts: usize| {
-        let dir = root.join(format!("parts-{parts}"));
-        let mut t = Trainer::new(init.clone(), config(), device.clone(), dir)
-            .unwrap()
-            .with_data_parallel(parts);
+    let run = |parts: usize, draws: usize| {
+        let dir = root.join(format!("parts-{parts}-draws-{draws}"));
+        let mut t =
+            Trainer::new(init.clone(), config().with_noise_samples(draws), device.clone(), dir)
+                .unwrap()
+                .with_data_parallel(parts);
         let losses: Vec<f32> = (0..4).map(|_| t.train_step(&mut Distinct).unwrap()).collect();
         (losses, params(&t.policy))
     };
-    let (losses, whole) = run(1);
-    // 3 parts of 5, 5 and 6 samples: each part's loss weighs by its size.
-    for parts in [2, 3] {
-        let (l, p) = run(parts);
-        for (a, b) in losses.iter().zip(&l) {
-            assert!((a - b).abs() <= 1e-6 * a.abs().max(1.0), "{parts} parts: loss {b} vs {a}");
-        }
-        let mut checked = 0;
-        for (k, va) in &whole {
-            for (x, y) in va.iter().zip(&p[k]) {
-                assert!((x - y).abs() <= 1e-5, "{parts} parts, {k}: {y} vs {x}");
-                checked += 1;
+    let mut first_losses = vec![];
+    // Two noise draws per window: a part must take its own windows' draws.
+    for draws in [1, 2] {
+        let (losses, whole) = run(1, draws);
+        // 3 parts of 5, 5 and 6 samples: each part's loss weighs by its size.
+        for parts in [2, 3] {
+            let (l, p) = run(parts, draws);
+            for (a, b) in losses.iter().zip(&l) {
+                let what = format!("{parts} parts, {draws} draws");
+                assert!((a - b).abs() <= 1e-6 * a.abs().max(1.0), "{what}: loss {b} vs {a}");
             }
+            let mut checked = 0;
+            for (k, va) in &whole {
+                for (x, y) in va.iter().zip(&p[k]) {
+                    assert!((x - y).abs() <= 1e-5, "{parts} parts, {draws} draws, {k}: {y} vs {x}");
+                    checked += 1;
+                }
+            }
+            assert!(checked > 1000);
         }
-        assert!(checked > 1000);
+        first_losses.push(losses[0]);
     }
+    assert!((first_losses[0] - first_losses[1]).abs() > 1e-4, "{first_losses:?}");
     let _ = std::fs::remove_dir_all(&root);
 }
 

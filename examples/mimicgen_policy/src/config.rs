@@ -228,6 +228,10 @@ pub struct RunConfig {
     /// one device). Older configurations read 1.
     #[serde(default = "crate::render::camera::one")]
     pub data_parallel: usize,
+    /// Noise draws per training window, averaged in its loss; the window's observation is
+    /// encoded once for all of them. Older configurations read 1 (Diffusion Policy's).
+    #[serde(default = "crate::render::camera::one")]
+    pub noise_samples: usize,
     /// Optimisation steps.
     pub steps: usize,
     /// Peak learning rate.
@@ -293,6 +297,7 @@ impl RunConfig {
                 train_timesteps: 100,
                 batch_size: 16,
                 data_parallel: 2,
+                noise_samples: 1,
                 steps: 4000,
                 lr: 1e-3,
                 warmup_steps: 100,
@@ -318,6 +323,7 @@ impl RunConfig {
                 cnn_width: 64,
                 batch_size: 64,
                 data_parallel: 1,
+                noise_samples: 1,
                 steps: 50_000,
                 lr: 1e-4,
                 warmup_steps: 500,
@@ -362,8 +368,16 @@ impl RunConfig {
                 self.crop, self.resolution
             ));
         }
-        if self.demos == 0 || self.batch_size == 0 || self.steps == 0 || self.eval_episodes == 0 {
-            return bad("demos, batch size, steps and evaluation episodes must all be >= 1".into());
+        if self.demos == 0
+            || self.batch_size == 0
+            || self.noise_samples == 0
+            || self.steps == 0
+            || self.eval_episodes == 0
+        {
+            return bad(
+                "demos, batch size, noise samples, steps and evaluation episodes must all be >= 1"
+                    .into(),
+            );
         }
         if self.data_parallel == 0 || self.data_parallel > self.batch_size {
             return bad(format!(
@@ -483,6 +497,7 @@ mod tests {
         assert_eq!((cpu.zero_init_residual, p.zero_init_residual), (true, false));
         assert_eq!((cpu.equi_keypoints, p.equi_keypoints), (4, 0));
         assert_eq!((cpu.data_parallel, p.data_parallel), (2, 1));
+        assert_eq!((cpu.noise_samples, p.noise_samples), (1, 1));
     }
 
     #[test]
@@ -502,8 +517,12 @@ mod tests {
         let mut old = serde_json::to_value(RunConfig::preset(Preset::Cpu)).unwrap();
         old.as_object_mut().unwrap().remove("data_parallel");
         old.as_object_mut().unwrap().remove("equi_keypoints");
+        old.as_object_mut().unwrap().remove("noise_samples");
         let old: RunConfig = serde_json::from_value(old).unwrap();
-        assert_eq!((old.data_parallel, old.equi_keypoints), (1, 0));
+        assert_eq!((old.data_parallel, old.equi_keypoints, old.noise_samples), (1, 0, 1));
+        let mut c = RunConfig::preset(Preset::Cpu);
+        c.noise_samples = 0;
+        assert!(c.validate().unwrap_err().to_string().contains("noise samples"));
         for fields in [vec![2, 2, 4, 8, 16], vec![2, 0, 4, 8, 16, 32]] {
             let mut c = RunConfig::preset(Preset::Cpu);
             c.equi_fields = fields.clone();

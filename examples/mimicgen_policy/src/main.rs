@@ -185,6 +185,9 @@ struct Options {
     /// summed; each sample keeps its noise and timestep).
     #[arg(long)]
     data_parallel: Option<usize>,
+    /// Noise draws per training window (its observation encoded once for all).
+    #[arg(long)]
+    noise_samples: Option<usize>,
     /// Evaluation episodes.
     #[arg(long)]
     eval_episodes: Option<usize>,
@@ -252,6 +255,7 @@ impl Options {
             steps,
             batch_size,
             data_parallel,
+            noise_samples,
             eval_episodes,
             eval_every,
             down_dims,
@@ -543,6 +547,8 @@ mod tests {
             "4",
             "--data-parallel",
             "3",
+            "--noise-samples",
+            "2",
             "--eval-episodes",
             "5",
             "--eval-every",
@@ -577,7 +583,7 @@ mod tests {
             (DeviceKind::Ndarray, SamplerKind::Ddpm, 10)
         );
         assert_eq!((c.steps, c.batch_size, c.eval_episodes, c.eval_every), (20, 4, 5, 10));
-        assert_eq!(c.data_parallel, 3);
+        assert_eq!((c.data_parallel, c.noise_samples), (3, 2));
         assert_eq!(c.down_dims, vec![8, 16]);
         assert_eq!((&c.equi_fields[..], c.equi_keypoints), (&[1, 2, 2, 3, 3, 4][..], 2));
         assert_eq!((c.horizon, c.n_obs_steps, c.n_action_steps, c.lr), (12, 2, 6, 5e-4));

@@ -31,6 +31,7 @@ pub fn trainer_config(config: &RunConfig, progress: bool) -> TrainerConfig {
     TrainerConfig::new(config.steps)
         .with_lr(config.lr)
         .with_warmup_steps(config.warmup_steps)
+        .with_noise_samples(config.noise_samples)
         .with_seed(config.seed)
         .with_progress(progress)
 }

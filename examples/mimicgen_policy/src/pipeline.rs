@@ -178,18 +178,10 @@ fn check_dir(dir: &Path, config: &RunConfig) -> Result<()> {
     if &old == config {
         return Ok(());
     }
-    let (a, b) = (serde_json::to_value(&old), serde_json::to_value(config));
-    let field = match (a, b) {
-        (Ok(serde_json::Value::Object(a)), Ok(b)) => {
-            a.iter().find(|(k, v)| b.get(k.as_str()) != Some(v)).map(|(k, v)| {
-                format!(
-                    ", {k} {v} against {}",
-                    b.get(k.as_str()).unwrap_or(&serde_json::Value::Null)
-                )
-            })
-        }
-        _ => None,
-    };
+    let json = |c: &RunConfig| serde_json::to_value(c).expect("a config serialises");
+    let (a, b) = (json(&old), json(config));
+    let field = a.as_object().and_then(|a| a.iter().find(|(k, v)| b.get(k.as_str()) != Some(v)));
+    let field = field.map(|(k, v)| format!(", {k} {v} against {}", b[k.as_str()]));
     Err(Error::Invalid(format!(
         "{} holds a run of another configuration ({}{}); pick another --out or delete it",
         dir.display(),

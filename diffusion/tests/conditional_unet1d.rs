@@ -6,6 +6,12 @@ use burn::module::Module;
 use burn::tensor::{Device, Tensor, TensorData};
 use diffusion::unet::ConditionalUnet1dConfig;
 
+/// The crate's folder, read when the test runs (cargo sets it then), so a binary built from
+/// another checkout in a shared target folder reads this checkout's fixtures.
+fn manifest_dir() -> String {
+    std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").into())
+}
+
 fn pattern<const D: usize>(shape: [usize; D], seed: f64, d: &Device) -> Tensor<D> {
     let n: usize = shape.iter().product();
     let v: Vec<f32> = (0..n).map(|i| (0.29 * i as f64 + seed).sin() as f32).collect();
@@ -23,7 +29,7 @@ fn config() -> ConditionalUnet1dConfig {
 }
 
 fn fixture() -> String {
-    format!("{}/tests/reference/conditional_unet1d.safetensors", env!("CARGO_MANIFEST_DIR"))
+    format!("{}/tests/reference/conditional_unet1d.safetensors", manifest_dir())
 }
 
 #[test]

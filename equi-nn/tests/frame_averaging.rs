@@ -12,6 +12,12 @@ use equi_nn::encoder::{
 use equi_nn::geometric_tensor::{apply_fibre, transform_image};
 use equi_nn::{FieldType, FrameAveraging, FrameAveragingMode, Result};
 
+/// The crate's folder, read when the test runs (cargo sets it then), so a binary built from
+/// another checkout in a shared target folder reads this checkout's fixtures.
+fn manifest_dir() -> String {
+    std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").into())
+}
+
 /// A random MLP on flattened pixels: nothing equivariant about it.
 #[derive(Module, Debug)]
 struct PixelMlp {
@@ -243,7 +249,7 @@ fn pretrained_fa_encoder_is_equivariant_and_loads_torchvision_weights() {
         }
     }
     // torchvision weights go into the GroupNorm trunk (the fixture is width 8, [1, 1, 1, 1]).
-    let path = format!("{}/tests/reference/resnet_fixture.pth", env!("CARGO_MANIFEST_DIR"));
+    let path = format!("{}/tests/reference/resnet_fixture.pth", manifest_dir());
     let enc = PretrainedFaEncoderConfig::new()
         .with_width(8)
         .with_blocks([1, 1, 1, 1])

@@ -5,8 +5,14 @@ use burn::module::Module;
 use burn::tensor::{Device, Tensor, TensorData};
 use equi_nn::encoder::{Norm, NormKind, ResNet, ResNetConfig};
 
+/// The crate's folder, read when the test runs (cargo sets it then), so a binary built from
+/// another checkout in a shared target folder reads this checkout's fixtures.
+fn manifest_dir() -> String {
+    std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").into())
+}
+
 fn fixture(name: &str) -> String {
-    format!("{}/tests/reference/{name}", env!("CARGO_MANIFEST_DIR"))
+    format!("{}/tests/reference/{name}", manifest_dir())
 }
 
 fn reference(key: &str) -> Vec<f32> {

@@ -9,8 +9,14 @@ use mimicgen_policy::dataset::{hdf5, keys, ActionFormat, Array, ArrayData, Datas
 use mimicgen_policy::sim::{EnvConfig, Level, Task, TaskKind};
 use serde_json::Value;
 
+/// The crate's folder, read when the test runs (cargo sets it then), so a binary built from
+/// another checkout in a shared target folder reads this checkout's fixtures.
+fn manifest_dir() -> String {
+    std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").into())
+}
+
 fn fixture(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures").join(name)
+    Path::new(&manifest_dir()).join("tests/fixtures").join(name)
 }
 
 fn expected() -> Value {

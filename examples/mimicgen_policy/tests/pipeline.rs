@@ -7,6 +7,12 @@ use std::process::{Command, Output};
 
 use mimicgen_policy::config::{EncoderKind, RunConfig};
 
+/// The crate's folder, read when the test runs (cargo sets it then), so a binary built from
+/// another checkout in a shared target folder reads this checkout's fixtures.
+fn manifest_dir() -> String {
+    std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").into())
+}
+
 fn bin(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_mimicgen_policy"))
         .args(args)
@@ -179,7 +185,7 @@ fn bad_options_and_missing_files_are_one_clear_line() {
 
 #[test]
 fn inspect_summarises_the_h5py_fixture() {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/osc_delta.hdf5");
+    let path = Path::new(&manifest_dir()).join("tests/fixtures/osc_delta.hdf5");
     let o = bin(&["inspect", path.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
     let s = String::from_utf8_lossy(&o.stdout);

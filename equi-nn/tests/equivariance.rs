@@ -185,6 +185,27 @@ fn encoder_is_equivariant_and_its_export_matches() {
 }
 
 #[test]
+fn elu_encoder_keeps_negative_responses_is_equivariant_and_its_export_matches() {
+    let dev = device();
+    let elu = Nonlinearity::Elu(1.0);
+    let enc = EquiResNetEncoderConfig::cpu().with_nonlinearity(elu).init(&dev).unwrap();
+    let x = random([2, 3, 76, 76], &dev);
+    // The stem's map keeps what the filters answer negatively, bounded by -1; ReLU's does not.
+    let stem_min = |e: &equi_nn::encoder::EquiResNetEncoder| {
+        e.stage_maps(x.clone()).unwrap()[0].tensor.clone().min().into_scalar::<f32>()
+    };
+    let m = stem_min(&enc);
+    assert!((-1.0..-1e-3).contains(&m), "ELU stem minimum {m}");
+    let relu = EquiResNetEncoderConfig::cpu().init(&dev).unwrap();
+    assert_eq!(stem_min(&relu), 0.0);
+    let err = encoder_equivariance_error(&enc, &x);
+    assert!(err < 1e-5, "{err:.2e}");
+    let y = enc.encode(x.clone()).unwrap();
+    let err = (enc.export().forward(x) - y).abs().max().into_scalar::<f32>();
+    assert!(err < 1e-5, "export differs by {err:.2e}");
+}
+
+#[test]
 fn keypoints_are_regular_fields_and_their_export_matches() {
     let dev = device();
     let enc = EquiResNetEncoderConfig::cpu().with_keypoint_fields(3).init(&dev).unwrap();

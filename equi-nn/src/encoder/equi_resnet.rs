@@ -10,18 +10,18 @@
 //! widths differ), ReLU.
 //! ```
 //!
-//! Three options not in the paper: with `zero_init_residual` every block starts as its shortcut,
+//! Four options not in the paper: with `zero_init_residual` every block starts as its shortcut,
 //! so the stem's features reach the head through max pools and 1x1 projections only at
 //! initialisation; with `batch_norm` an [`InnerBatchNorm`] follows the stem and each k3
 //! convolution, before its ReLU (and before the residual sum); `export()` folds it into the
 //! convolution's weights and bias; with `keypoint_fields` the features end with
 //! [`RegularKeypoints`] of the stem's map, softmax positions at the stem's resolution that the
-//! max pools of the stages do not blur.
+//! max pools of the stages do not blur; with `nonlinearity` another pointwise function, e.g.
+//! ELU, replaces every ReLU.
 
 use burn::config::Config;
 use burn::module::Module;
 use burn::nn::conv::Conv2d;
-use burn::tensor::activation::relu;
 use burn::tensor::module::max_pool2d;
 use burn::tensor::ops::MaxPoolOptions;
 use burn::tensor::{Device, Tensor};
@@ -75,6 +75,11 @@ pub struct EquiResNetEncoderConfig {
     /// appended to the features, two regular fields each ([`RegularKeypoints`]; the paper: 0).
     #[config(default = 0)]
     pub keypoint_fields: usize,
+    /// The pointwise function after the stem and in the blocks (the paper: ReLU). With ReLU, a
+    /// colour to which every stem filter responds negatively at initialisation reaches no
+    /// later layer and passes no gradient back; ELU keeps it.
+    #[config(default = "Nonlinearity::Relu")]
+    pub nonlinearity: Nonlinearity,
 }
 
 /// One residual block on regular fields.
@@ -88,6 +93,7 @@ pub struct EquiResBlock {
     pub skip: Option<R2Conv>,
     /// Batch norm after `conv1` and after `conv2`, when configured.
     pub norms: Option<[InnerBatchNorm; 2]>,
+    /// The configured nonlinearity (named for the paper's ReLU), after `conv1` and after the sum.
     relu_mid: PointwiseNonlinearity,
     relu_out: PointwiseNonlinearity,
 }
@@ -99,6 +105,7 @@ impl EquiResBlock {
         fields_out: usize,
         batch_norm: bool,
         zero_init_residual: bool,
+        nonlinearity: Nonlinearity,
         device: &Device,
     ) -> crate::Result<Self> {
         let (ti, to) =
@@ -124,12 +131,13 @@ impl EquiResBlock {
                 .with_weight_gain(if zero_init_residual { 0.0 } else { 1.0 })
                 .init(device)?,
             skip,
-            relu_mid: PointwiseNonlinearity::new(to.clone(), Nonlinearity::Relu)?,
-            relu_out: PointwiseNonlinearity::new(to, Nonlinearity::Relu)?,
+            relu_mid: PointwiseNonlinearity::new(to.clone(), nonlinearity)?,
+            relu_out: PointwiseNonlinearity::new(to, nonlinearity)?,
         })
     }
 
-    /// `relu(bn2(conv2(relu(bn1(conv1(x))))) + skip(x))`, the norms only when configured.
+    /// `relu(bn2(conv2(relu(bn1(conv1(x))))) + skip(x))`, the norms only when configured (ReLU
+    /// or the configured nonlinearity).
     pub fn forward(&self, x: GeometricTensor) -> crate::Result<GeometricTensor> {
         let shortcut = match &self.skip {
             Some(s) => s.forward(x.clone())?.tensor,
@@ -161,6 +169,7 @@ pub struct EquiResNetEncoder {
     pub head: R2Conv,
     /// Keypoints of the stem's map, when configured.
     pub keypoints: Option<RegularKeypoints>,
+    /// The configured nonlinearity after the stem (named for the paper's ReLU).
     stem_relu: PointwiseNonlinearity,
     blocks_per_stage: usize,
     in_channels: usize,
@@ -225,6 +234,7 @@ impl EquiResNetEncoderConfig {
                     fields,
                     self.batch_norm,
                     self.zero_init_residual,
+                    self.nonlinearity,
                     device,
                 )?);
                 width = fields;
@@ -253,7 +263,7 @@ impl EquiResNetEncoderConfig {
             blocks,
             pools,
             head,
-            stem_relu: PointwiseNonlinearity::new(stem_out, Nonlinearity::Relu)?,
+            stem_relu: PointwiseNonlinearity::new(stem_out, self.nonlinearity)?,
             blocks_per_stage: self.blocks_per_stage.max(1),
             in_channels: self.in_channels,
             input_size: self.input_size,
@@ -278,7 +288,7 @@ impl EquiResNetEncoder {
         Ok(())
     }
 
-    /// The feature maps after the stem's ReLU and after each stage's pool, `[B, fields_i * N,
+    /// The feature maps after the stem's nonlinearity and after each stage's pool, `[B, fields_i * N,
     /// h_i, w_i]` (a diagnostic of what each depth still represents).
     pub fn stage_maps(&self, images: Tensor<4>) -> crate::Result<Vec<GeometricTensor>> {
         self.check_input(&images)?;
@@ -327,6 +337,7 @@ impl EquiResNetEncoder {
             head: self.head.export(),
             keypoints: self.keypoints.as_ref().map(RegularKeypoints::export),
             blocks_per_stage: self.blocks_per_stage,
+            nonlinearity: self.stem_relu.kind(),
         }
     }
 }
@@ -367,19 +378,22 @@ pub struct ExportedEquiResNet {
     head: Conv2d,
     keypoints: Option<ExportedRegularKeypoints>,
     blocks_per_stage: usize,
+    #[module(skip)]
+    nonlinearity: Nonlinearity,
 }
 
 impl ExportedEquiResNet {
     /// `[B, C, H, W] -> [B, features]`, the same function as the equivariant encoder.
     pub fn forward(&self, images: Tensor<4>) -> Tensor<2> {
-        let mut x = relu(self.stem.forward(images));
+        let f = |x| self.nonlinearity.apply(x);
+        let mut x = f(self.stem.forward(images));
         let keypoints = self.keypoints.as_ref().map(|k| k.forward(x.clone()));
         for (i, b) in self.blocks.iter().enumerate() {
             let shortcut = match &b.skip {
                 Some(s) => s.forward(x.clone()),
                 None => x.clone(),
             };
-            x = relu(b.conv2.forward(relu(b.conv1.forward(x))) + shortcut);
+            x = f(b.conv2.forward(f(b.conv1.forward(x))) + shortcut);
             if (i + 1) % self.blocks_per_stage == 0 {
                 let k = self.pools[i / self.blocks_per_stage];
                 x = max_pool2d(x, MaxPoolOptions::new([k, k]));

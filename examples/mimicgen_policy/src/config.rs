@@ -106,6 +106,28 @@ impl DeviceKind {
     }
 }
 
+/// The equivariant encoder's pointwise nonlinearity.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize, ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Activation {
+    /// `max(x, 0)` (the paper's).
+    #[default]
+    Relu,
+    /// `x` for x > 0, `e^x - 1` otherwise: a colour that every stem filter answers negatively
+    /// at initialisation still reaches the later layers and passes a gradient back.
+    Elu,
+}
+
+impl Activation {
+    /// The encoder's nonlinearity.
+    pub fn nonlinearity(self) -> equi_nn::Nonlinearity {
+        match self {
+            Self::Relu => equi_nn::Nonlinearity::Relu,
+            Self::Elu => equi_nn::Nonlinearity::Elu(1.0),
+        }
+    }
+}
+
 /// The sampler at evaluation.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, ValueEnum)]
 #[serde(rename_all = "kebab-case")]
@@ -142,8 +164,8 @@ impl PredictionKind {
 #[serde(rename_all = "kebab-case")]
 pub enum Preset {
     /// Sized for a 2-core CPU (one observation step, 40 px renders without random crop, a C8
-    /// encoder of 2-2-4-8-16-32 regular fields whose residual blocks start as their shortcuts, a
-    /// [64, 128, 256] U-Net predicting the clean actions, 4000 steps of batch 16 trained as two
+    /// encoder of 2-2-4-8-16-32 regular fields with ELU whose residual blocks start as their
+    /// shortcuts, a [64, 128, 256] U-Net predicting the clean actions, 4000 steps of batch 16 trained as two
     /// data-parallel halves, DDIM-16 at evaluation).
     ///
     /// Batch 16 rather than 32: more optimizer steps per second (Stack D1, seed 0, the expert
@@ -213,6 +235,10 @@ pub struct RunConfig {
     /// convolution at zero); older checkpoints, trained without, read as false.
     #[serde(default)]
     pub zero_init_residual: bool,
+    /// The equivariant encoder's nonlinearity; older checkpoints, trained with ReLU, read as
+    /// ReLU.
+    #[serde(default)]
+    pub equi_activation: Activation,
     /// Regular fields of the equivariant encoder's stem keypoints (equivariant spatial
     /// softmax), each appended to the features as two regular fields; older checkpoints read 0.
     #[serde(default)]
@@ -292,6 +318,7 @@ impl RunConfig {
                 step_embed_dim: 64,
                 equi_fields: vec![2, 2, 4, 8, 16, 32],
                 zero_init_residual: true,
+                equi_activation: Activation::Elu,
                 equi_keypoints: 4,
                 cnn_width: 16,
                 train_timesteps: 100,
@@ -319,6 +346,7 @@ impl RunConfig {
                 step_embed_dim: 128,
                 equi_fields: vec![8, 8, 16, 32, 64, 128],
                 zero_init_residual: false,
+                equi_activation: Activation::Relu,
                 equi_keypoints: 0,
                 cnn_width: 64,
                 batch_size: 64,
@@ -496,6 +524,7 @@ mod tests {
         assert_eq!(p.equi_fields, [8, 8, 16, 32, 64, 128]);
         assert_eq!((cpu.zero_init_residual, p.zero_init_residual), (true, false));
         assert_eq!((cpu.equi_keypoints, p.equi_keypoints), (4, 0));
+        assert_eq!((cpu.equi_activation, p.equi_activation), (Activation::Elu, Activation::Relu));
         assert_eq!((cpu.data_parallel, p.data_parallel), (2, 1));
         assert_eq!((cpu.noise_samples, p.noise_samples), (1, 1));
     }
@@ -518,8 +547,10 @@ mod tests {
         old.as_object_mut().unwrap().remove("data_parallel");
         old.as_object_mut().unwrap().remove("equi_keypoints");
         old.as_object_mut().unwrap().remove("noise_samples");
+        old.as_object_mut().unwrap().remove("equi_activation");
         let old: RunConfig = serde_json::from_value(old).unwrap();
         assert_eq!((old.data_parallel, old.equi_keypoints, old.noise_samples), (1, 0, 1));
+        assert_eq!(old.equi_activation, Activation::Relu);
         let mut c = RunConfig::preset(Preset::Cpu);
         c.noise_samples = 0;
         assert!(c.validate().unwrap_err().to_string().contains("noise samples"));

@@ -7,8 +7,8 @@ use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand};
 use mimicgen_policy::config::{
-    ActionKind, DeviceKind, EncoderKind, ObservationKind, PredictionKind, Preset, ProprioKind,
-    RunConfig, SamplerKind,
+    ActionKind, Activation, DeviceKind, EncoderKind, ObservationKind, PredictionKind, Preset,
+    ProprioKind, RunConfig, SamplerKind,
 };
 use mimicgen_policy::dataset::generate::expert_outcomes;
 use mimicgen_policy::dataset::{hdf5, ActionFormat, ArrayData};
@@ -204,6 +204,9 @@ struct Options {
     /// frame of each map, appended to the features (0: none, as in the paper).
     #[arg(long)]
     equi_keypoints: Option<usize>,
+    /// The equivariant encoder's nonlinearity (relu: the paper's).
+    #[arg(long, value_enum)]
+    equi_activation: Option<Activation>,
     /// Predicted steps per chunk.
     #[arg(long)]
     horizon: Option<usize>,
@@ -261,6 +264,7 @@ impl Options {
             down_dims,
             equi_fields,
             equi_keypoints,
+            equi_activation,
             horizon,
             n_obs_steps,
             n_action_steps,
@@ -559,6 +563,8 @@ mod tests {
             "1,2,2,3,3,4",
             "--equi-keypoints",
             "2",
+            "--equi-activation",
+            "relu",
             "--horizon",
             "12",
             "--n-obs-steps",
@@ -586,6 +592,7 @@ mod tests {
         assert_eq!((c.data_parallel, c.noise_samples), (3, 2));
         assert_eq!(c.down_dims, vec![8, 16]);
         assert_eq!((&c.equi_fields[..], c.equi_keypoints), (&[1, 2, 2, 3, 3, 4][..], 2));
+        assert_eq!(c.equi_activation, Activation::Relu);
         assert_eq!((c.horizon, c.n_obs_steps, c.n_action_steps, c.lr), (12, 2, 6, 5e-4));
         assert_eq!(c.prediction, PredictionKind::Sample);
         assert!(!c.zero_init_residual);

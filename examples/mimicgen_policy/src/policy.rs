@@ -83,6 +83,7 @@ pub fn encoder(config: &RunConfig, device: &Device) -> Result<Encoder> {
                     .with_out_fields(f[5])
                     .with_zero_init_residual(config.zero_init_residual)
                     .with_keypoint_fields(config.equi_keypoints)
+                    .with_nonlinearity(config.equi_activation.nonlinearity())
                     .init(device)
                     .map_err(nn)?,
             )

@@ -8,12 +8,14 @@
 //! - [`encoder`]: the paper's equivariant ResNet encoder and the CNN baseline;
 //! - [`FrameAveraging`]: C_N-equivariance (or invariance) for any image encoder;
 //! - [`conv2d`] and [`group_norm`]: burn's conv2d and GroupNorm with their own training backward
-//!   on the CPU backends.
+//!   on the CPU backends; [`elu`](mod@elu): ELU as one fused operation there.
 #![warn(missing_docs)]
 
 // The backend extension names ndarray, which burn 0.22 deprecates in favour of flex.
 #[allow(deprecated)]
 pub mod conv2d;
+#[allow(deprecated)]
+pub mod elu;
 pub mod encoder;
 pub mod error;
 pub mod field_type;

@@ -3,7 +3,7 @@
 
 use burn::config::Config;
 use burn::module::Module;
-use burn::tensor::activation::{elu, relu};
+use burn::tensor::activation::relu;
 use burn::tensor::Tensor;
 
 use crate::field_type::FieldType;
@@ -23,7 +23,7 @@ impl Nonlinearity {
     pub fn apply<const D: usize>(self, x: Tensor<D>) -> Tensor<D> {
         match self {
             Self::Relu => relu(x),
-            Self::Elu(alpha) => elu(x, alpha),
+            Self::Elu(alpha) => crate::elu::elu(x, alpha),
         }
     }
 }

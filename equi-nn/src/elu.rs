@@ -2,21 +2,21 @@
 //! backward, on the CPU backends.
 //!
 //! burn composes ELU of five tensor operations (a comparison, `exp`, two scalar operations and a
-//! masked select) and differentiates each of them; here the forward is one pass that keeps
-//! `e^x` where `x <= 0`, and the backward is one product per element: `dy` where `x > 0`,
-//! `(dy alpha) e^x` otherwise. Both compute burn's composition bit for bit (the same `f32::exp`
-//! and the same order of products; tested), except that burn's gradient is NaN above
-//! `x = 88.7`, where its unused `e^x` overflows. wgpu and non-f32 tensors keep burn's `elu`.
+//! masked select) and differentiates each of them; here the forward is one pass that keeps the
+//! slope, 1 where `x > 0` and `alpha e^x` otherwise, and the backward is one product per
+//! element ([`slope_op`]). With `alpha = 1` both compute burn's composition bit for bit (the
+//! same `f32::exp`; tested), except that burn's gradient is NaN above `x = 88.7`, where its
+//! unused `e^x` overflows; with another `alpha` the gradient is `dy (alpha e^x)` where burn
+//! rounds `(dy alpha) e^x`, within 2 f32 epsilons (relative). wgpu and non-f32 tensors keep
+//! burn's `elu`.
 
-use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
-use burn::backend::autodiff::grads::Gradients;
-use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::tensor::FloatTensor;
 use burn::backend::Dispatch;
 use burn::backend::{backend_extension, Autodiff, Backend, Flex, NdArray, TensorMetadata};
-use burn::tensor::{DType, Shape, Tensor, TensorData};
+use burn::tensor::{DType, Tensor, TensorData};
 
+use crate::elementwise::slope_op;
 use crate::group_norm::host;
 
 /// ELU as a backend operation (see the module docs).
@@ -42,63 +42,21 @@ fn value(v: f32, alpha: f32) -> f32 {
     }
 }
 
-/// Marks an element with `x > 0` in the kept exponentials (`e^x` is never negative).
-const POSITIVE: f32 = -1.0;
-
-#[derive(Debug)]
-struct EluBackward;
-
-/// What the backward needs: `alpha`, `e^x` where `x <= 0` ([`POSITIVE`] elsewhere), the shape.
-type State = (f32, Vec<f32>, Shape);
-
-impl<B: Backend> Backward<B, 1> for EluBackward {
-    type State = State;
-
-    fn backward(self, ops: Ops<State, 1>, grads: &mut Gradients, _: &mut Checkpointer) {
-        let [node_x] = ops.parents;
-        let grad = grads.consume::<B>(&ops.node);
-        let device = grad.device();
-        let (alpha, exps, shape) = ops.state;
-        if let Some(node) = node_x {
-            let dx: Vec<f32> = host::<B>(grad)
-                .iter()
-                .zip(&exps)
-                .map(|(&d, &e)| if e == POSITIVE { d } else { d * alpha * e })
-                .collect();
-            grads.register::<B>(node.id, B::float_from_data(TensorData::new(dx, shape), &device));
-        }
-    }
-}
-
 impl<B: Backend, C: CheckpointStrategy> EluFused for Autodiff<B, C> {
     fn elu_fused(x: FloatTensor<Self>, alpha: f32) -> FloatTensor<Self> {
-        let prep = EluBackward.prepare::<C>([x.node()]).compute_bound().stateful();
-        let shape = x.shape();
-        let x = x.into_primitive();
-        let device = x.device();
-        let xs = host::<B>(x);
-        let tensor = |y: Vec<f32>| B::float_from_data(TensorData::new(y, shape.clone()), &device);
-        match prep {
-            OpsKind::Tracked(prep) => {
-                let (mut y, mut exps) =
-                    (Vec::with_capacity(xs.len()), Vec::with_capacity(xs.len()));
-                for &v in &xs {
+        let with_slope = |xs: &[f32]| {
+            xs.iter()
+                .map(|&v| {
                     if v <= 0.0 {
                         let e = v.exp();
-                        y.push((e - 1.0) * alpha);
-                        exps.push(e);
+                        ((e - 1.0) * alpha, alpha * e)
                     } else {
-                        y.push(v);
-                        exps.push(POSITIVE);
+                        (v, 1.0)
                     }
-                }
-                let y = tensor(y);
-                prep.finish((alpha, exps, shape), y)
-            }
-            OpsKind::UnTracked(prep) => {
-                prep.finish(tensor(xs.iter().map(|&v| value(v, alpha)).collect()))
-            }
-        }
+                })
+                .unzip()
+        };
+        slope_op::<B, C>(x, with_slope, |xs| xs.iter().map(|&v| value(v, alpha)).collect())
     }
 }
 
@@ -137,23 +95,34 @@ mod tests {
     }
 
     #[test]
-    fn fused_elu_is_burns_composition_bit_for_bit() {
-        for alpha in [1.0, 0.7] {
-            for device in [Device::flex().autodiff(), Device::ndarray().autodiff()] {
-                let fused = run(|x| elu(x, alpha), &device);
-                let burn = run(|x| burn::tensor::activation::elu(x, alpha), &device);
-                assert_eq!(fused, burn, "{device:?}, alpha {alpha}");
-            }
-            // Without autodiff (sampling) too.
-            for device in [Device::flex(), Device::ndarray()] {
-                let x = Tensor::<1>::from_data(
-                    TensorData::new(vec![-3.0f32, -0.5, 0.0, 0.25, 7.0], [5]),
-                    &device,
-                );
-                let y = elu(x.clone(), alpha).into_data().try_to_vec::<f32>().unwrap();
-                let burn = burn::tensor::activation::elu(x, alpha);
-                assert_eq!(y, burn.into_data().try_to_vec::<f32>().unwrap(), "{device:?}");
-            }
+    fn fused_elu_is_burns_composition() {
+        for device in [Device::flex().autodiff(), Device::ndarray().autodiff()] {
+            // alpha = 1 (the CPU preset's): output and gradient bit for bit.
+            let fused = run(|x| elu(x, 1.0), &device);
+            assert_eq!(fused, run(|x| burn::tensor::activation::elu(x, 1.0), &device));
+            // Another alpha: the same output; the gradient rounded once differently.
+            let [y, dx] = run(|x| elu(x, 0.7), &device);
+            let [by, bdx] = run(|x| burn::tensor::activation::elu(x, 0.7), &device);
+            assert_eq!(y, by, "{device:?}");
+            let close = |a: u32, b: u32| {
+                let (a, b) = (f32::from_bits(a), f32::from_bits(b));
+                (a - b).abs() <= 2.0 * f32::EPSILON * b.abs()
+            };
+            let far: Vec<_> = dx.iter().zip(&bdx).filter(|(&a, &b)| !close(a, b)).collect();
+            assert!(far.is_empty(), "{device:?}: {:?}", &far[..far.len().min(3)]);
+            assert_ne!(dx, y, "the gradient is not the output");
+        }
+        // Without autodiff (sampling) the output is burn's too.
+        for device in [Device::flex(), Device::ndarray()] {
+            let x = Tensor::<1>::from_data(
+                TensorData::new(vec![-3.0f32, -0.5, 0.0, -0.0, 0.25, 7.0], [6]),
+                &device,
+            );
+            let bits = |t: Tensor<1>| -> Vec<u32> {
+                t.into_data().try_to_vec::<f32>().unwrap().iter().map(|v| v.to_bits()).collect()
+            };
+            let burn = burn::tensor::activation::elu(x.clone(), 1.0);
+            assert_eq!(bits(elu(x, 1.0)), bits(burn), "{device:?}");
         }
     }
 }

@@ -14,6 +14,7 @@
 // The backend extension names ndarray, which burn 0.22 deprecates in favour of flex.
 #[allow(deprecated)]
 pub mod conv2d;
+pub mod elementwise;
 #[allow(deprecated)]
 pub mod elu;
 pub mod encoder;

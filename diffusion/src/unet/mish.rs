@@ -11,14 +11,12 @@
 //! 1, as in burn. Output and input gradient agree with burn's to a few units in the last place
 //! (tested). wgpu and non-f32 tensors keep burn's `mish`.
 
-use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
-use burn::backend::autodiff::grads::Gradients;
-use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::tensor::FloatTensor;
 use burn::backend::Dispatch;
 use burn::backend::{backend_extension, Autodiff, Backend, Flex, NdArray, TensorMetadata};
-use burn::tensor::{DType, Shape, Tensor, TensorData};
+use burn::tensor::{DType, Tensor, TensorData};
+use equi_nn::elementwise::slope_op;
 use equi_nn::group_norm::host;
 
 /// Above this input burn's softplus returns `x` itself (its default threshold).
@@ -66,43 +64,9 @@ fn forward(x: &[f32]) -> (Vec<f32>, Vec<f32>) {
     (y, slope)
 }
 
-#[derive(Debug)]
-struct MishBackward;
-
-/// What the backward needs: `dy/dx` and the shape.
-type State = (Vec<f32>, Shape);
-
-impl<B: Backend> Backward<B, 1> for MishBackward {
-    type State = State;
-
-    fn backward(self, ops: Ops<State, 1>, grads: &mut Gradients, _: &mut Checkpointer) {
-        let [node_x] = ops.parents;
-        let grad = grads.consume::<B>(&ops.node);
-        let device = grad.device();
-        let (slope, shape) = ops.state;
-        if let Some(node) = node_x {
-            let dx: Vec<f32> = host::<B>(grad).iter().zip(&slope).map(|(d, s)| d * s).collect();
-            grads.register::<B>(node.id, B::float_from_data(TensorData::new(dx, shape), &device));
-        }
-    }
-}
-
 impl<B: Backend, C: CheckpointStrategy> MishFused for Autodiff<B, C> {
     fn mish_fused(x: FloatTensor<Self>) -> FloatTensor<Self> {
-        let prep = MishBackward.prepare::<C>([x.node()]).compute_bound().stateful();
-        let shape = x.shape();
-        let x = x.into_primitive();
-        let device = x.device();
-        let xs = host::<B>(x);
-        let tensor = |y: Vec<f32>| B::float_from_data(TensorData::new(y, shape.clone()), &device);
-        match prep {
-            OpsKind::Tracked(prep) => {
-                let (y, slope) = forward(&xs);
-                let y = tensor(y);
-                prep.finish((slope, shape), y)
-            }
-            OpsKind::UnTracked(prep) => prep.finish(tensor(value(&xs))),
-        }
+        slope_op::<B, C>(x, forward, value)
     }
 }
 

@@ -176,7 +176,8 @@ pub enum Preset {
     /// 45, 30 and 33 of 50 on seeds 0, 3 and 5 against 33, 29 and 26, in 735 s wall against 634 s on
     /// seed 0).
     Cpu,
-    /// The paper's hyper-parameters (DESIGN.md section 7), for a GPU.
+    /// The paper's hyper-parameters (DESIGN.md section 7), for a GPU: pass `--device wgpu`
+    /// there (a preset leaves the backend at flex).
     Paper,
 }
 
@@ -358,7 +359,6 @@ impl RunConfig {
                 eval_every: 5_000,
                 prediction: PredictionKind::Epsilon,
                 sampler: SamplerKind::Ddpm,
-                device: DeviceKind::Wgpu,
                 ..Self::preset(Preset::Cpu)
             },
         }
@@ -527,6 +527,9 @@ mod tests {
         assert_eq!((cpu.equi_activation, p.equi_activation), (Activation::Elu, Activation::Relu));
         assert_eq!((cpu.data_parallel, p.data_parallel), (2, 1));
         assert_eq!((cpu.noise_samples, p.noise_samples), (1, 1));
+        // A preset is hyper-parameters: the backend stays flex unless `--device` names another
+        // (wgpu without a GPU is lavapipe, far slower than flex on the same cores).
+        assert_eq!((cpu.device, p.device), (DeviceKind::Flex, DeviceKind::Flex));
     }
 
     #[test]

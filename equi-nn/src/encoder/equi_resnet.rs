@@ -93,9 +93,9 @@ pub struct EquiResBlock {
     pub skip: Option<R2Conv>,
     /// Batch norm after `conv1` and after `conv2`, when configured.
     pub norms: Option<[InnerBatchNorm; 2]>,
-    /// The configured nonlinearity (named for the paper's ReLU), after `conv1` and after the sum.
-    relu_mid: PointwiseNonlinearity,
-    relu_out: PointwiseNonlinearity,
+    /// The configured nonlinearity, after `conv1` and after the sum.
+    nonlin_mid: PointwiseNonlinearity,
+    nonlin_out: PointwiseNonlinearity,
 }
 
 impl EquiResBlock {
@@ -131,13 +131,13 @@ impl EquiResBlock {
                 .with_weight_gain(if zero_init_residual { 0.0 } else { 1.0 })
                 .init(device)?,
             skip,
-            relu_mid: PointwiseNonlinearity::new(to.clone(), nonlinearity)?,
-            relu_out: PointwiseNonlinearity::new(to, nonlinearity)?,
+            nonlin_mid: PointwiseNonlinearity::new(to.clone(), nonlinearity)?,
+            nonlin_out: PointwiseNonlinearity::new(to, nonlinearity)?,
         })
     }
 
-    /// `relu(bn2(conv2(relu(bn1(conv1(x))))) + skip(x))`, the norms only when configured (ReLU
-    /// or the configured nonlinearity).
+    /// `σ(bn2(conv2(σ(bn1(conv1(x))))) + skip(x))` with σ the configured nonlinearity (the
+    /// paper's ReLU), the norms only when configured.
     pub fn forward(&self, x: GeometricTensor) -> crate::Result<GeometricTensor> {
         let shortcut = match &self.skip {
             Some(s) => s.forward(x.clone())?.tensor,
@@ -148,9 +148,9 @@ impl EquiResBlock {
             None => Ok(t),
         };
         let h = norm(0, self.conv1.forward(x)?)?;
-        let h = norm(1, self.conv2.forward(self.relu_mid.forward(h)?)?)?;
+        let h = norm(1, self.conv2.forward(self.nonlin_mid.forward(h)?)?)?;
         let sum = GeometricTensor { tensor: h.tensor + shortcut, field_type: h.field_type };
-        self.relu_out.forward(sum)
+        self.nonlin_out.forward(sum)
     }
 }
 
@@ -169,8 +169,8 @@ pub struct EquiResNetEncoder {
     pub head: R2Conv,
     /// Keypoints of the stem's map, when configured.
     pub keypoints: Option<RegularKeypoints>,
-    /// The configured nonlinearity after the stem (named for the paper's ReLU).
-    stem_relu: PointwiseNonlinearity,
+    /// The configured nonlinearity after the stem.
+    stem_nonlin: PointwiseNonlinearity,
     blocks_per_stage: usize,
     in_channels: usize,
     input_size: usize,
@@ -263,7 +263,7 @@ impl EquiResNetEncoderConfig {
             blocks,
             pools,
             head,
-            stem_relu: PointwiseNonlinearity::new(stem_out, self.nonlinearity)?,
+            stem_nonlin: PointwiseNonlinearity::new(stem_out, self.nonlinearity)?,
             blocks_per_stage: self.blocks_per_stage.max(1),
             in_channels: self.in_channels,
             input_size: self.input_size,
@@ -297,7 +297,7 @@ impl EquiResNetEncoder {
         if let Some(n) = &self.stem_norm {
             x = n.forward(x)?;
         }
-        x = self.stem_relu.forward(x)?;
+        x = self.stem_nonlin.forward(x)?;
         let mut maps = vec![x.clone()];
         for (i, block) in self.blocks.iter().enumerate() {
             x = block.forward(x)?;
@@ -337,7 +337,7 @@ impl EquiResNetEncoder {
             head: self.head.export(),
             keypoints: self.keypoints.as_ref().map(RegularKeypoints::export),
             blocks_per_stage: self.blocks_per_stage,
-            nonlinearity: self.stem_relu.kind(),
+            nonlinearity: self.stem_nonlin.kind(),
         }
     }
 }

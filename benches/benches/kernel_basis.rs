@@ -1,4 +1,4 @@
-//! Building the steerable bases of the paper's C8 equivariant encoder (DESIGN.md section 6).
+//! Building the steerable bases of the paper's C8 equivariant encoder.
 //! escnn needs 5.4 s for the encoder's basis construction on the 2-core reference machine.
 
 use criterion::{criterion_group, criterion_main, Criterion};

@@ -26,7 +26,7 @@ use crate::ema::{Ema, EmaConfig};
 use crate::error::DiffusionError;
 use crate::policy::{part_bounds, DiffusionPolicy, ObservationBatch};
 
-/// Training hyper-parameters; defaults are the paper's (DESIGN.md section 7).
+/// Training hyper-parameters; defaults are the paper's.
 #[derive(Config, Debug)]
 pub struct TrainerConfig {
     /// Total optimisation steps (the cosine reaches 0 here).

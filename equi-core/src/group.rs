@@ -1,6 +1,6 @@
 //! The planar symmetry groups: cyclic C_N and dihedral D_N, acting on R^2.
 //!
-//! Conventions (DESIGN.md section 4): the C_N element `r^k` is the rotation by `2 pi k / N`
+//! Conventions (docs/conventions.md): the C_N element `r^k` is the rotation by `2 pi k / N`
 //! counter-clockwise (image seen with y up); the D_N element `(f, k)` is `r^k f^f` with `f` the
 //! reflection `x -> -x` about the vertical axis (escnn's `flipRot2dOnR2` default axis), and its
 //! index is `f * N + k`. Composition: `(f1, k1)(f2, k2) = (f1 + f2, k1 + (-1)^f1 k2)`.

@@ -48,3 +48,9 @@ pub fn assert_close(a: &[f32], b: &[f32], atol: f32, rtol: f32, what: &str) {
         );
     }
 }
+
+/// The README's library tour, compiled and run as doctests: the README cannot drift from the
+/// API.
+#[doc = include_str!("../../README.md")]
+#[cfg(doctest)]
+pub struct ReadmeDoctests;

@@ -23,7 +23,7 @@ use super::matmul_conv::MatmulConv1d;
 use super::mish::mish;
 use crate::error::DiffusionError;
 
-/// Configuration of a [`ConditionalUnet1d`]; defaults follow the paper (DESIGN.md section 7).
+/// Configuration of a [`ConditionalUnet1d`]; defaults follow the paper.
 #[derive(Config, Debug)]
 pub struct ConditionalUnet1dConfig {
     /// Action dimension (channels of the sample).

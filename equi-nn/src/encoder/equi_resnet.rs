@@ -1,4 +1,4 @@
-//! The paper's equivariant encoder ("Equi Enc", DESIGN.md section 6): a C_N-steerable ResNet on
+//! The paper's equivariant encoder ("Equi Enc"): a C_N-steerable ResNet on
 //! regular fields. At the paper configuration (C8, 3x76x76) it has 1,331,056 parameters, as
 //! escnn builds it:
 //!

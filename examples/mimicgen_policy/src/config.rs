@@ -163,20 +163,13 @@ impl PredictionKind {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, ValueEnum)]
 #[serde(rename_all = "kebab-case")]
 pub enum Preset {
-    /// Sized for a 2-core CPU (one observation step, 40 px renders without random crop, a C8
+    /// Sized for a 2-core CPU: one observation step, 40 px renders without random crop, a C8
     /// encoder of 2-2-4-8-16-32 regular fields with ELU whose residual blocks start as their
-    /// shortcuts, a [64, 128, 256] U-Net predicting the clean actions, 4000 steps of batch 16 trained as two
-    /// data-parallel halves, DDIM-16 at evaluation).
-    ///
-    /// Batch 16 rather than 32: more optimizer steps per second (Stack D1, seed 0, the expert
-    /// that opened at once after an empty closing: 13/50 successes and 48/50 grasps with 2000
-    /// steps of batch 16, 6/50 and 34/50 with 1000 steps of batch 32). 3000 steps rather than
-    /// 2000: 17/50 against 7/50 on seed 0 with the current expert; 4000 rather than 3000: 42/50
-    /// and 21/50 against 25/50 and 19/50 on seeds 0 and 3 (session 22, on a 2-core AMD EPYC:
-    /// 45, 30 and 33 of 50 on seeds 0, 3 and 5 against 33, 29 and 26, in 735 s wall against 634 s on
-    /// seed 0).
+    /// shortcuts, a [64, 128, 256] U-Net predicting the clean actions, 4000 steps of batch 16
+    /// trained as two data-parallel halves, DDIM-16 at evaluation (docs/experiments.md gives
+    /// the measurements behind each choice).
     Cpu,
-    /// The paper's hyper-parameters (DESIGN.md section 7), for a GPU: pass `--device wgpu`
+    /// The paper's hyper-parameters, for a GPU: pass `--device wgpu`
     /// there (a preset leaves the backend at flex).
     Paper,
 }
@@ -281,6 +274,27 @@ pub struct RunConfig {
     /// torchvision ResNet weights (`resnet18-f37072fd.pth`) for the pretrained encoders.
     #[serde(default)]
     pub pretrained: Option<std::path::PathBuf>,
+    /// The demonstration file trained on (`train --dataset`); `None` for the built-in task's
+    /// generated demonstrations.
+    #[serde(default)]
+    pub dataset: Option<DatasetSource>,
+}
+
+/// The robomimic/MimicGen file a run trained on, as its report and `serve`'s metadata name it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DatasetSource {
+    /// The file, as given.
+    pub path: std::path::PathBuf,
+    /// `env_args["env_name"]` (e.g. `Stack`).
+    pub env_name: String,
+    /// Demos of `mask/train` (all demos without masks).
+    pub train_demos: usize,
+    /// Demos of `mask/valid`.
+    pub valid_demos: usize,
+    /// Time steps of the training demos.
+    pub train_steps: usize,
+    /// The file's `env_args`, so a client can rebuild its environment (cameras, field of view).
+    pub env_args: serde_json::Value,
 }
 
 impl RunConfig {
@@ -336,6 +350,7 @@ impl RunConfig {
                 ddim_steps: 16,
                 device: DeviceKind::Flex,
                 pretrained: None,
+                dataset: None,
             },
             Preset::Paper => Self {
                 preset,

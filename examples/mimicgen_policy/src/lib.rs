@@ -1,7 +1,8 @@
 //! The flagship example as a library: the built-in tabletop simulator ([`sim`]) with its
 //! software cameras ([`render`]) and scripted experts ([`expert`]), robomimic/MimicGen HDF5
 //! datasets ([`dataset`]), the symmetric diffusion policy ([`policy`], [`config`]), its
-//! training ([`train`]) and closed-loop evaluation ([`eval`]), and the report ([`report`]);
+//! training ([`train`]) and closed-loop evaluation ([`eval`]), the report ([`report`]), and the
+//! policy server for openpi's websocket clients ([`serve`]);
 //! [`pipeline`] ties them into the CLI's commands.
 
 pub mod config;
@@ -13,6 +14,7 @@ pub mod pipeline;
 pub mod policy;
 pub mod render;
 pub mod report;
+pub mod serve;
 pub mod sim;
 pub mod train;
 

@@ -70,6 +70,28 @@ enum Command {
         #[arg(long, default_value_t = 3)]
         reps: usize,
     },
+    /// Serve a checkpoint over openpi's websocket protocol (openpi-client's
+    /// WebsocketClientPolicy drives it): observations with robomimic's keys in, absolute
+    /// world-frame [pos, axis-angle, gripper] actions out.
+    Serve {
+        /// Checkpoint or run folder.
+        checkpoint: PathBuf,
+        /// Address to listen on.
+        #[arg(long, default_value = "127.0.0.1")]
+        host: String,
+        /// Port (0: any free port).
+        #[arg(long, default_value_t = 8000)]
+        port: u16,
+        /// Backend.
+        #[arg(long, value_enum, default_value = "flex")]
+        device: DeviceKind,
+        /// Most requests answered by one batched policy call.
+        #[arg(long, default_value_t = 64)]
+        max_batch: usize,
+        /// Seed of the noise of requests that carry no __noise_seed__.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
     /// Summarise a robomimic/MimicGen HDF5 file.
     Inspect {
         /// The file.
@@ -359,6 +381,23 @@ fn experts(episodes: u64) {
 }
 
 fn print_summary(s: &mimicgen_policy::report::summary::Summary, dir: &Path) {
+    if let Some(d) = &s.dataset {
+        println!(
+            "{} trained on {} ({}, {} train demos): {} steps, final loss {:.4}, train {:.0} s, chunk latency {:.1} ms, wall {:.0} s; no closed-loop evaluation ran (serve the checkpoint and evaluate it in {}); report in {}",
+            s.method,
+            d.path.display(),
+            d.env_name,
+            d.train_demos,
+            s.train_steps,
+            s.final_loss,
+            s.train_seconds,
+            1000.0 * s.chunk_latency_seconds,
+            s.wall_seconds,
+            d.env_name,
+            dir.display()
+        );
+        return;
+    }
     println!(
         "{} on {}: success {}/{} ({:.1}%, 95% CI [{:.1}, {:.1}]), train {:.0} s, eval {:.0} s, chunk latency {:.1} ms, wall {:.0} s; report in {}",
         s.method,
@@ -452,6 +491,9 @@ fn main_result(cli: Cli) -> Result<()> {
                 config.sampler,
                 1000.0 * secs
             );
+        }
+        Command::Serve { checkpoint, host, port, device, max_batch, seed } => {
+            mimicgen_policy::serve::serve(&checkpoint, &host, port, device, max_batch, seed)?
         }
         Command::Inspect { path } => inspect(&path)?,
         Command::Experts { episodes } => experts(episodes),

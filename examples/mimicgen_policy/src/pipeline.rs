@@ -12,7 +12,7 @@ use burn::module::Module;
 use burn::tensor::Device;
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::config::RunConfig;
+use crate::config::{DatasetSource, RunConfig};
 use crate::dataset::batches::WindowBatches;
 use crate::dataset::generate::generate;
 use crate::dataset::{hdf5, ActionFormat, Dataset, Trajectory};
@@ -200,21 +200,39 @@ pub fn run(
 ) -> Result<Summary> {
     let wall = Instant::now();
     config.validate()?;
-    if let Some(d) = dataset {
-        if !d.is_file() {
-            return Err(Error::Dataset { path: d.into(), reason: "no such file".into() });
+    let mut config = config.clone();
+    let config = &mut config;
+    // A file is read first: the run's configuration records what it trained on.
+    let loaded = match dataset {
+        Some(d) => {
+            if !d.is_file() {
+                return Err(Error::Dataset { path: d.into(), reason: "no such file".into() });
+            }
+            let (train, valid, ds) = load_trajectories(d, config)?;
+            config.demos = train.len();
+            config.dataset = Some(DatasetSource {
+                path: d.to_path_buf(),
+                env_name: ds.env_args["env_name"].as_str().unwrap_or("unknown").to_string(),
+                train_demos: train.len(),
+                valid_demos: valid.len(),
+                train_steps: train.iter().map(Trajectory::len).sum(),
+                env_args: ds.env_args,
+            });
+            Some((train, valid))
         }
-    }
+        None => None,
+    };
+    let config = &*config;
     claim_dir(dir, config)?;
-    let (data_path, generate_seconds) = match dataset {
-        Some(d) => (d.to_path_buf(), 0.0),
+    let (generate_seconds, (train_set, valid_set)) = match loaded {
+        Some(l) => (0.0, l),
         None => {
             let p = dir.join("demos.hdf5");
             let s = if p.is_file() { 0.0 } else { generate_demos(config, &p, progress)? };
-            (p, s)
+            let (train, valid, _) = load_trajectories(&p, config)?;
+            (s, (train, valid))
         }
     };
-    let (train_set, valid_set, _) = load_trajectories(&data_path, config)?;
     let device = config.device.device();
     let builtin = dataset.is_none();
     // Offline metrics use the validation demos of a file, or its training demos when it has
@@ -318,6 +336,7 @@ fn summarise(
         parameters: trained.policy.num_params(),
         repaired_rotations: r.repaired_rotations,
         wall_seconds: wall,
+        dataset: config.dataset.clone(),
     })
 }
 

@@ -1,4 +1,4 @@
-//! Reading and writing robomimic/MimicGen HDF5 files (DESIGN.md section 8) with a pure-Rust
+//! Reading and writing robomimic/MimicGen HDF5 files with a pure-Rust
 //! HDF5 implementation.
 //!
 //! Writing goes to `<path>.tmp` and is renamed into place at the end, so a failed write never

@@ -27,17 +27,21 @@ pub enum ActionFormat {
 }
 
 impl ActionFormat {
-    /// The format of a dataset: 10-D is absolute; 7-D follows `control_delta` in `env_args`
-    /// (absolute when it is absent, as in the built-in files).
+    /// The format of a dataset: 10-D is absolute; 7-D is OSC_POSE deltas when `env_args`
+    /// says so, as robosuite <= 1.4 (`controller_configs.control_delta`) or robosuite 1.5's
+    /// composite controllers (`controller_configs.body_parts.<arm>.input_type == "delta"`)
+    /// write it, and absolute otherwise (as in the built-in files).
     pub fn detect(dataset: &Dataset) -> Self {
         let dim = dataset.demos.first().map_or(7, |d| d.actions.row());
         if dim == 10 {
             return Self::Absolute10;
         }
-        let delta = dataset.env_args["env_kwargs"]["controller_configs"]["control_delta"]
-            .as_bool()
-            .unwrap_or(false);
-        if delta {
+        let controller = &dataset.env_args["env_kwargs"]["controller_configs"];
+        let legacy = controller["control_delta"].as_bool().unwrap_or(false);
+        let composite = controller["body_parts"]
+            .as_object()
+            .is_some_and(|parts| parts.values().any(|p| p["input_type"] == "delta"));
+        if legacy || composite {
             Self::OscDelta
         } else {
             Self::Absolute7
@@ -181,4 +185,36 @@ pub fn builtin_env_args(env: &crate::sim::EnvConfig) -> Value {
             "controller_configs": { "type": "OSC_POSE", "control_delta": false },
         },
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::dataset::Array;
+
+    fn dataset(env_args: Value) -> Dataset {
+        let demo = Demo {
+            name: "demo_0".into(),
+            actions: Array::f64(vec![1, 7], vec![0.0; 7]),
+            obs: Default::default(),
+            states: None,
+        };
+        Dataset { env_args, demos: vec![demo], masks: Default::default() }
+    }
+
+    #[test]
+    fn robosuite_composite_controllers_give_the_format() {
+        let composite = |input: &str| {
+            serde_json::json!({ "env_kwargs": { "controller_configs": {
+                "type": "BASIC",
+                "body_parts": { "right": { "type": "OSC_POSE", "input_type": input } },
+            } } })
+        };
+        assert_eq!(ActionFormat::detect(&dataset(composite("delta"))), ActionFormat::OscDelta);
+        assert_eq!(ActionFormat::detect(&dataset(composite("absolute"))), ActionFormat::Absolute7);
+        let legacy = serde_json::json!({ "env_kwargs": { "controller_configs": {
+            "type": "OSC_POSE", "control_delta": true } } });
+        assert_eq!(ActionFormat::detect(&dataset(legacy)), ActionFormat::OscDelta);
+        assert_eq!(ActionFormat::detect(&dataset(Value::Null)), ActionFormat::Absolute7);
+    }
 }

@@ -255,11 +255,18 @@ pub struct Summary {
     pub repaired_rotations: usize,
     /// Wall time of the whole command.
     pub wall_seconds: f64,
+    /// The demonstration file trained on, for runs on a robomimic/MimicGen file (no
+    /// closed-loop evaluation runs then: its simulator is not built in).
+    #[serde(default)]
+    pub dataset: Option<crate::config::DatasetSource>,
 }
 
 impl Summary {
     /// The Markdown report.
     pub fn markdown(&self) -> String {
+        if let Some(d) = &self.dataset {
+            return self.dataset_markdown(d);
+        }
         let pct = |x: f64| format!("{:.1}%", 100.0 * x);
         let mut s = format!(
             "# {} on {}\n\n| | |\n|---|---|\n\
@@ -321,6 +328,36 @@ impl Summary {
             s.push_str("\n![loss](loss.png) ![success](success.png)\n\n![rollout](rollout.gif)\n");
         }
         s
+    }
+
+    /// The report of a run on a demonstration file: what it trained on and the fit, with no
+    /// closed-loop figures.
+    fn dataset_markdown(&self, d: &crate::config::DatasetSource) -> String {
+        format!(
+            "# {} trained on {} ({})\n\n| | |\n|---|---|\n\
+             | demonstrations | {} train ({} steps), {} valid, from {} |\n\
+             | closed-loop evaluation | none ran: {} is not built in; serve the checkpoint (`mimicgen_policy serve`) and evaluate it in its simulator (for robosuite: `examples/mimicgen_policy/robosuite/evaluate.py`) |\n\
+             | seed | {} |\n\
+             | training | {} steps, final loss {:.4}, {:.1} s |\n\
+             | latency per action chunk (batch 1) | {:.1} ms |\n\
+             | parameters | {} |\n\
+             | wall time | {:.1} s |\n\n![loss](loss.png)\n",
+            self.method,
+            d.path.display(),
+            d.env_name,
+            d.train_demos,
+            d.train_steps,
+            d.valid_demos,
+            d.path.display(),
+            d.env_name,
+            self.seed,
+            self.train_steps,
+            self.final_loss,
+            self.train_seconds,
+            1000.0 * self.chunk_latency_seconds,
+            self.parameters,
+            self.wall_seconds,
+        )
     }
 }
 

@@ -1,0 +1,104 @@
+"""Scripted-expert demonstrations of robosuite Stack or Lift in robomimic's HDF5 layout.
+
+    python generate.py --task stack --demos 100 --image-size 40 --output stack.hdf5
+
+Actions are absolute world-frame [pos, axis-angle, gripper] (robomimic "_abs" layout);
+observations hold both cameras, the gripper pose (robot0_eef_quat xyzw) and finger positions;
+`mask/train` and `mask/valid` split the demos 90/10. Only successful episodes are kept; the
+expert's success rate over the seeds it tried goes into `data.attrs["expert"]` and onto stdout.
+"""
+
+import argparse
+import json
+import os
+import sys
+import time
+
+import h5py
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import common  # noqa: E402
+from expert import Expert  # noqa: E402
+
+IMAGE_KEYS = (common.IN_HAND + "_image", common.EXTERNAL + "_image")
+
+
+def episode(env, task, seed, max_steps):
+    """One expert episode: (success, per-step observations, actions, states, rewards)."""
+    obs = common.reset(env, seed)
+    expert = Expert(env, task, np.random.default_rng(seed))
+    steps, actions, states, rewards = [], [], [], []
+    for _ in range(max_steps):
+        steps.append(common.policy_obs(obs))
+        states.append(env.sim.get_state().flatten())
+        action = expert.act(obs)
+        actions.append(action)
+        obs, reward, _, _ = env.step(action)
+        success = bool(env._check_success())
+        rewards.append(float(success))
+        if success and expert.phase == 7:
+            return True, steps, actions, states, rewards
+    return False, steps, actions, states, rewards
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--task", default="stack", choices=sorted(common.TASKS))
+    p.add_argument("--demos", type=int, default=100)
+    p.add_argument("--image-size", type=int, default=84)
+    p.add_argument("--fovy", type=float, default=common.DEFAULT_FOVY, help="eye-in-hand field of view (degrees)")
+    p.add_argument("--seed", type=int, default=0, help="first episode seed")
+    p.add_argument("--max-steps", type=int, default=300)
+    p.add_argument("--output", required=True)
+    a = p.parse_args()
+    if os.path.exists(a.output):
+        raise SystemExit(f"{a.output} exists; nothing was overwritten")
+    env = common.make_env(a.task, a.image_size, a.fovy)
+    start = time.time()
+    tmp = a.output + ".partial"
+    tried, kept, total = 0, 0, 0
+    with h5py.File(tmp, "w") as f:
+        data = f.create_group("data")
+        while kept < a.demos:
+            seed = a.seed + tried
+            tried += 1
+            ok, steps, actions, states, rewards = episode(env, a.task, seed, a.max_steps)
+            if not ok:
+                print(f"seed {seed}: the expert failed ({len(steps)} steps); not kept", flush=True)
+                continue
+            g = data.create_group(f"demo_{kept}")
+            g.attrs["num_samples"] = len(steps)
+            g.attrs["seed"] = seed
+            g.create_dataset("actions", data=np.array(actions, dtype=np.float64))
+            g.create_dataset("states", data=np.array(states, dtype=np.float64))
+            g.create_dataset("rewards", data=np.array(rewards, dtype=np.float64))
+            dones = np.zeros(len(steps), dtype=np.int64)
+            dones[-1] = 1
+            g.create_dataset("dones", data=dones)
+            o = g.create_group("obs")
+            for k in steps[0]:
+                v = np.stack([s[k] for s in steps])
+                if k in IMAGE_KEYS:
+                    o.create_dataset(k, data=v.astype(np.uint8), compression="gzip", chunks=(1,) + v.shape[1:])
+                else:
+                    o.create_dataset(k, data=v.astype(np.float64))
+            kept += 1
+            total += len(steps)
+            rate = (time.time() - start) / total
+            print(f"demo {kept}/{a.demos} (seed {seed}): {len(steps)} steps, {rate:.3f} s per step", flush=True)
+        data.attrs["total"] = total
+        data.attrs["env_args"] = common.env_args_json(env)
+        expert = {"tried": tried, "succeeded": kept, "success_rate": kept / tried, "seconds": time.time() - start}
+        data.attrs["expert"] = json.dumps(expert)
+        names = [f"demo_{i}" for i in range(kept)]
+        n_valid = max(1, kept // 10) if kept > 1 else 0
+        m = f.create_group("mask")
+        m.create_dataset("train", data=np.array(names[: kept - n_valid], dtype="S"))
+        m.create_dataset("valid", data=np.array(names[kept - n_valid :], dtype="S"))
+    os.replace(tmp, a.output)
+    print(json.dumps({"output": a.output, "task": a.task, "demos": kept, "steps": total, "expert": expert}))
+
+
+if __name__ == "__main__":
+    main()

@@ -23,7 +23,9 @@ use tungstenite::Message;
 
 fn request(o: &Observation) -> Vec<u8> {
     let n = (o.in_hand.len() / 3).isqrt();
-    let f = |v: &[f64]| protocol::ndarray_f32(&[v.len()], &v.iter().map(|&x| x as f32).collect::<Vec<_>>());
+    let f = |v: &[f64]| {
+        protocol::ndarray_f32(&[v.len()], &v.iter().map(|&x| x as f32).collect::<Vec<_>>())
+    };
     protocol::encode(&protocol::map(vec![
         (keys::IN_HAND, protocol::pack_ndarray("|u1", &[n, n, 3], o.in_hand.clone())),
         (keys::EEF_POS, f(&o.eef_pos)),
@@ -48,7 +50,9 @@ fn drive(addr: SocketAddr, frame: &[u8], clients: usize, per_client: usize) -> (
                     .map(|_| {
                         let t = Instant::now();
                         ws.send(Message::binary(frame.clone())).unwrap();
-                        let Message::Binary(_) = ws.read().unwrap() else { panic!("an error reply") };
+                        let Message::Binary(_) = ws.read().unwrap() else {
+                            panic!("an error reply")
+                        };
                         1e3 * t.elapsed().as_secs_f64()
                     })
                     .collect::<Vec<f64>>()
@@ -73,8 +77,10 @@ fn main() {
     let device = Device::flex();
     let (config, policy, name) = match &checkpoint {
         Some(c) => {
-            let ckpt = mimicgen_policy::pipeline::resolve_checkpoint(c.as_ref()).expect("a checkpoint");
-            let (config, policy) = mimicgen_policy::train::load_checkpoint(&ckpt, &device).expect("loads");
+            let ckpt =
+                mimicgen_policy::pipeline::resolve_checkpoint(c.as_ref()).expect("a checkpoint");
+            let (config, policy) =
+                mimicgen_policy::train::load_checkpoint(&ckpt, &device).expect("loads");
             (config, policy, ckpt.display().to_string())
         }
         None => {
@@ -84,7 +90,8 @@ fn main() {
         }
     };
     let o = Env::new(config.env(), 1_000_000).observe();
-    let history: VecDeque<Observation> = std::iter::repeat_n(o.clone(), config.n_obs_steps).collect();
+    let history: VecDeque<Observation> =
+        std::iter::repeat_n(o.clone(), config.n_obs_steps).collect();
     let meta = metadata(&config, "in-process".as_ref(), 64);
     let server = Server::bind("127.0.0.1:0", policy.clone(), &config, &meta, device.clone(), 64, 0)
         .expect("binds")

@@ -66,7 +66,7 @@ fn ask(ws: &mut Ws, request: &Value) -> Result<(Vec<f32>, Vec<(String, Value)>),
 fn ask_raw(ws: &mut Ws, m: Message) -> Result<(Vec<f32>, Vec<(String, Value)>), String> {
     ws.send(m).unwrap();
     match ws.read().unwrap() {
-        Message::Text(t) => Err(t.to_string()),
+        Message::Text(t) => Err(t.as_str().to_string()),
         Message::Binary(b) => {
             let m = protocol::decode_map(&b).unwrap();
             let a = protocol::ndarray(get(&m, "actions")).unwrap();
@@ -84,7 +84,9 @@ fn observation(config: &RunConfig, seed: u64) -> Observation {
 
 fn request(o: &Observation, extra: Vec<(&str, Value)>) -> Value {
     let n = (o.in_hand.len() / 3).isqrt();
-    let f = |v: &[f64]| protocol::pack_ndarray("<f8", &[v.len()], v.iter().flat_map(|x| x.to_le_bytes()).collect());
+    let f = |v: &[f64]| {
+        protocol::pack_ndarray("<f8", &[v.len()], v.iter().flat_map(|x| x.to_le_bytes()).collect())
+    };
     let mut entries = vec![
         (keys::IN_HAND, protocol::pack_ndarray("|u1", &[n, n, 3], o.in_hand.clone())),
         (keys::EEF_POS, f(&o.eef_pos)),
@@ -95,7 +97,12 @@ fn request(o: &Observation, extra: Vec<(&str, Value)>) -> Value {
     protocol::map(entries)
 }
 
-fn in_process(policy: &Policy, config: &RunConfig, history: &[&Observation], seed: u64) -> Vec<f32> {
+fn in_process(
+    policy: &Policy,
+    config: &RunConfig,
+    history: &[&Observation],
+    seed: u64,
+) -> Vec<f32> {
     let h: VecDeque<Observation> = history.iter().map(|&o| o.clone()).collect();
     batcher::infer(policy, config, &[&h], &[seed], &Device::flex()).unwrap().remove(0)
 }
@@ -132,7 +139,9 @@ fn served_actions_equal_the_in_process_policy_and_bad_requests_are_answered() {
     assert_close(&got, &want, 1e-6, "seed 5");
     assert_eq!(got.len(), config.n_action_steps * 7);
     let timing = get(&reply, "server_timing").as_map().unwrap();
-    assert!(timing.iter().any(|(k, v)| k.as_str() == Some("infer_ms") && v.as_f64().unwrap() > 0.0));
+    assert!(timing
+        .iter()
+        .any(|(k, v)| k.as_str() == Some("infer_ms") && v.as_f64().unwrap() > 0.0));
 
     // Bad requests: a text frame naming the key and the expected shape, then service goes on.
     let n = config.resolution;
@@ -147,21 +156,40 @@ fn served_actions_equal_the_in_process_policy_and_bad_requests_are_answered() {
         Value::Map(m)
     };
     let cases: Vec<(Message, String)> = vec![
-        (Message::binary(vec![0xc1, 0x00]), "not a msgpack value".into()),
+        (Message::binary(vec![0x85, 0xa1]), "not a msgpack value".into()),
         (Message::text("hello"), "expected a binary frame".into()),
-        (Message::binary(protocol::encode(&missing)), format!("missing observation key '{}' (float32 or float64 of shape [2])", keys::GRIPPER_QPOS)),
-        (Message::binary(protocol::encode(&{
-            let Value::Map(mut m) = bytes(&o) else { unreachable!() };
-            m[0].1 = protocol::pack_ndarray("|u1", &[n - 1, n, 3], bad_image.in_hand.clone());
-            Value::Map(m)
-        })), format!("'{}': shape [{}, {n}, 3], expected uint8 of shape [{n}, {n}, 3]", keys::IN_HAND, n - 1)),
-        (Message::binary(protocol::encode(&{
-            let Value::Map(mut m) = bytes(&o) else { unreachable!() };
-            m[1].1 = protocol::ndarray_f32(&[3], &[0.0; 3]);
-            m[0].1 = protocol::ndarray_f32(&[n, n, 3], &vec![0.0; n * n * 3]);
-            Value::Map(m)
-        })), format!("'{}': dtype <f4, expected uint8", keys::IN_HAND)),
-        (Message::binary(protocol::encode(&bytes(&nan))), format!("'{}': value NaN at flat index 1 is not finite", keys::EEF_POS)),
+        (
+            Message::binary(protocol::encode(&missing)),
+            format!(
+                "missing observation key '{}' (float32 or float64 of shape [2])",
+                keys::GRIPPER_QPOS
+            ),
+        ),
+        (
+            Message::binary(protocol::encode(&{
+                let Value::Map(mut m) = bytes(&o) else { unreachable!() };
+                m[0].1 = protocol::pack_ndarray("|u1", &[n - 1, n, 3], bad_image.in_hand.clone());
+                Value::Map(m)
+            })),
+            format!(
+                "'{}': shape [{}, {n}, 3], expected uint8 of shape [{n}, {n}, 3]",
+                keys::IN_HAND,
+                n - 1
+            ),
+        ),
+        (
+            Message::binary(protocol::encode(&{
+                let Value::Map(mut m) = bytes(&o) else { unreachable!() };
+                m[1].1 = protocol::ndarray_f32(&[3], &[0.0; 3]);
+                m[0].1 = protocol::ndarray_f32(&[n, n, 3], &vec![0.0; n * n * 3]);
+                Value::Map(m)
+            })),
+            format!("'{}': dtype <f4, expected uint8", keys::IN_HAND),
+        ),
+        (
+            Message::binary(protocol::encode(&bytes(&nan))),
+            format!("'{}': value NaN at flat index 1 is not finite", keys::EEF_POS),
+        ),
     ];
     for (m, message) in cases {
         let e = ask_raw(&mut ws, m).unwrap_err();
@@ -188,7 +216,9 @@ fn served_actions_equal_the_in_process_policy_and_bad_requests_are_answered() {
         .map(|(o, seed)| {
             std::thread::spawn(move || {
                 let (mut ws, _) = connect(addr);
-                (0..3).map(|_| ask(&mut ws, &request(&o, seeded(seed))).unwrap().0).collect::<Vec<_>>()
+                (0..3)
+                    .map(|_| ask(&mut ws, &request(&o, seeded(seed))).unwrap().0)
+                    .collect::<Vec<_>>()
             })
         })
         .collect();
@@ -218,12 +248,32 @@ fn the_history_holds_the_last_observations_and_restarts_with_an_episode() {
     let (mut ws, _) = connect(server.addr);
     let (a, b, c) = (observation(&config, 1), observation(&config, 2), observation(&config, 3));
     let mut send = |o: &Observation, extra| ask(&mut ws, &request(o, extra)).unwrap().0;
-    assert_close(&send(&a, seeded(1)), &in_process(&policy, &config, &[&a, &a], 1), 1e-6, "first step padded");
-    assert_close(&send(&b, seeded(1)), &in_process(&policy, &config, &[&a, &b], 1), 1e-6, "two steps");
-    assert_close(&send(&c, seeded(1)), &in_process(&policy, &config, &[&b, &c], 1), 1e-6, "the last two");
+    assert_close(
+        &send(&a, seeded(1)),
+        &in_process(&policy, &config, &[&a, &a], 1),
+        1e-6,
+        "first step padded",
+    );
+    assert_close(
+        &send(&b, seeded(1)),
+        &in_process(&policy, &config, &[&a, &b], 1),
+        1e-6,
+        "two steps",
+    );
+    assert_close(
+        &send(&c, seeded(1)),
+        &in_process(&policy, &config, &[&b, &c], 1),
+        1e-6,
+        "the last two",
+    );
     let mut flag = seeded(1);
     flag.push(("__episode_start__", Value::Boolean(true)));
-    assert_close(&send(&c, flag), &in_process(&policy, &config, &[&c, &c], 1), 1e-6, "a new episode");
+    assert_close(
+        &send(&c, flag),
+        &in_process(&policy, &config, &[&c, &c], 1),
+        1e-6,
+        "a new episode",
+    );
 }
 
 /// The real `openpi-client` (PyPI) drives the server: `EQUI_PYTHON` names a Python that has it
@@ -239,7 +289,8 @@ fn the_real_openpi_client_drives_the_server() {
     device.seed(3);
     let policy = untrained(&config, &device).unwrap();
     let server = start(&policy, &config);
-    let dir = std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").into());
+    let dir =
+        std::env::var("CARGO_MANIFEST_DIR").unwrap_or_else(|_| env!("CARGO_MANIFEST_DIR").into());
     let out = std::env::temp_dir().join(format!("equi-openpi-{}.json", std::process::id()));
     let status = std::process::Command::new(&python)
         .arg(format!("{dir}/tests/openpi_client_check.py"))
@@ -257,14 +308,20 @@ fn the_real_openpi_client_drives_the_server() {
             r["obs"][k].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect()
         };
         let o = Observation {
-            in_hand: r["obs"][keys::IN_HAND].as_array().unwrap().iter().map(|v| v.as_u64().unwrap() as u8).collect(),
+            in_hand: r["obs"][keys::IN_HAND]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_u64().unwrap() as u8)
+                .collect(),
             external: None,
             eef_pos: floats(keys::EEF_POS).try_into().unwrap(),
             eef_quat: floats(keys::EEF_QUAT).try_into().unwrap(),
             gripper_qpos: floats(keys::GRIPPER_QPOS).try_into().unwrap(),
         };
         let want = in_process(&policy, &config, &[&o], r["seed"].as_u64().unwrap());
-        let got: Vec<f32> = r["actions"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap() as f32).collect();
+        let got: Vec<f32> =
+            r["actions"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap() as f32).collect();
         let tol = if r["concurrent"].as_bool().unwrap() { 1e-5 } else { 1e-6 };
         assert_close(&got, &want, tol, r["what"].as_str().unwrap());
     }

@@ -54,7 +54,7 @@ pub fn infer(
         let values: Vec<f32> = draws.iter().flat_map(|d| d[k].iter().copied()).collect();
         Tensor::from_data(TensorData::new(values, [b, h, ACTION_DIM]), device)
     };
-    let noise: Vec<Tensor<3>> = (1..=noised).map(tensor).collect();
+    let noise: Vec<Tensor<3>> = (1..=noised).map(&tensor).collect();
     let sampled = policy.sample_horizon_from(&batch, tensor(0), &noise, config.data_parallel)?;
     let chunk = policy.decode_chunk(sampled, &currents)?;
     chunk
@@ -203,7 +203,8 @@ mod tests {
             let chunk = r.recv().unwrap().unwrap();
             assert_eq!(chunk.batch_size, 3);
             assert_eq!(chunk.actions.len(), config.n_action_steps * ACTION7);
-            let alone = infer(&policy, &config, &[&histories[i]], &[10 + i as u64], &device).unwrap();
+            let alone =
+                infer(&policy, &config, &[&histories[i]], &[10 + i as u64], &device).unwrap();
             for (a, b) in chunk.actions.iter().zip(&alone[0]) {
                 assert!((a - b).abs() <= 1e-5, "job {i}: {a} batched, {b} alone");
             }

@@ -104,7 +104,8 @@ pub fn serve(
     let d = device.device();
     let (config, policy) = crate::train::load_checkpoint_as(&ckpt, &d, |c| c.device = device)?;
     let meta = metadata(&config, &ckpt, max_batch);
-    let server = Server::bind(&format!("{host}:{port}"), policy, &config, &meta, d, max_batch, seed)?;
+    let server =
+        Server::bind(&format!("{host}:{port}"), policy, &config, &meta, d, max_batch, seed)?;
     // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
     unsafe {
         libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);

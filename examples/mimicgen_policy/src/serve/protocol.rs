@@ -251,7 +251,7 @@ mod tests {
 
     #[test]
     fn malformed_frames_and_arrays_are_refused_by_name() {
-        assert!(decode_map(b"\xc1").unwrap_err().contains("not a msgpack value"));
+        assert!(decode_map(b"\x85\xa1").unwrap_err().contains("not a msgpack value (2 bytes)"));
         assert!(decode_map(&encode(&Value::from(3))).unwrap_err().contains("got a number"));
         let two = [encode(&map(vec![])), vec![0x90]].concat();
         assert!(decode_map(&two).unwrap_err().contains("1 bytes left"));

@@ -99,10 +99,7 @@ impl ObservationSpec {
         self.keys
             .iter()
             .map(|k| {
-                (
-                    k.name.to_string(),
-                    serde_json::json!({ "shape": k.shape, "dtype": k.dtype() }),
-                )
+                (k.name.to_string(), serde_json::json!({ "shape": k.shape, "dtype": k.dtype() }))
             })
             .collect::<serde_json::Map<_, _>>()
             .into()
@@ -147,9 +144,14 @@ impl ObservationSpec {
             let v = find(k.name).ok_or_else(|| {
                 let mut sent: Vec<&str> = entries.iter().map(|(n, _)| n.as_str()).collect();
                 sent.sort_unstable();
-                format!("missing observation key '{}' ({expected}); the request has: {}", k.name, sent.join(", "))
+                format!(
+                    "missing observation key '{}' ({expected}); the request has: {}",
+                    k.name,
+                    sent.join(", ")
+                )
             })?;
-            let a = protocol::ndarray(v).map_err(|e| format!("'{}': {e}; expected {expected}", k.name))?;
+            let a = protocol::ndarray(v)
+                .map_err(|e| format!("'{}': {e}; expected {expected}", k.name))?;
             let dtype_ok = match a.element() {
                 Some(Element::U8) => k.image,
                 Some(Element::Float { .. }) => !k.image,
@@ -160,7 +162,10 @@ impl ObservationSpec {
             }
             let t = if a.shape == k.shape {
                 1
-            } else if a.shape.len() == k.shape.len() + 1 && a.shape[1..] == k.shape[..] && a.shape[0] == self.n_obs_steps {
+            } else if a.shape.len() == k.shape.len() + 1
+                && a.shape[1..] == k.shape[..]
+                && a.shape[0] == self.n_obs_steps
+            {
                 self.n_obs_steps
             } else {
                 return Err(format!("'{}': shape {:?}, expected {expected}", k.name, a.shape));
@@ -176,14 +181,16 @@ impl ObservationSpec {
             }
             let x = a.to_f64().expect("a checked dtype");
             if let Some(i) = x.iter().position(|v| !v.is_finite()) {
-                return Err(format!("'{}': value {} at flat index {i} is not finite", k.name, x[i]));
+                return Err(format!(
+                    "'{}': value {} at flat index {i} is not finite",
+                    k.name, x[i]
+                ));
             }
             values.push((t, x));
         }
         let t = steps.unwrap_or(1);
-        let steps = (0..t)
-            .map(|s| self.observation(&values, s, t))
-            .collect::<Result<Vec<_>, String>>()?;
+        let steps =
+            (0..t).map(|s| self.observation(&values, s, t)).collect::<Result<Vec<_>, String>>()?;
         Ok(Request::Infer { steps, new_episode, noise_seed })
     }
 
@@ -198,7 +205,12 @@ impl ObservationSpec {
     }
 
     /// Step `s` of `t` from the checked values (in the order of `self.keys`).
-    fn observation(&self, values: &[(usize, Vec<f64>)], s: usize, t: usize) -> Result<Observation, String> {
+    fn observation(
+        &self,
+        values: &[(usize, Vec<f64>)],
+        s: usize,
+        t: usize,
+    ) -> Result<Observation, String> {
         let part = |i: usize| {
             let x = &values[i].1;
             let n = x.len() / t;
@@ -225,7 +237,7 @@ impl ObservationSpec {
 mod tests {
     use super::*;
     use crate::config::Preset;
-    use protocol::{map, ndarray_f32};
+    use crate::serve::protocol::{map, ndarray_f32};
 
     fn u8_array(shape: &[usize], fill: u8) -> Value {
         protocol::pack_ndarray("|u1", shape, vec![fill; shape.iter().product()])
@@ -308,20 +320,20 @@ mod tests {
         let spec = ObservationSpec::new(&config);
         let n = config.resolution;
         let good = || request(n, [0.0, 0.0, 0.0, 1.0]);
-        let cases: Vec<(Vec<(String, Value)>, &str)> = vec![
-            (replace(good(), keys::EEF_POS, None), "missing observation key 'robot0_eef_pos' (float32 or float64 of shape [3])"),
-            (replace(good(), keys::IN_HAND, Some(u8_array(&[n + 1, n, 3], 0))), &format!("'robot0_eye_in_hand_image': shape [{}, {n}, 3], expected uint8 of shape [{n}, {n}, 3]", n + 1)),
-            (replace(good(), keys::IN_HAND, Some(ndarray_f32(&[n, n, 3], &vec![0.0; n * n * 3]))), "'robot0_eye_in_hand_image': dtype <f4, expected uint8"),
-            (replace(good(), keys::EEF_POS, Some(ndarray_f32(&[3], &[0.0, f32::NAN, 0.0]))), "'robot0_eef_pos': value NaN at flat index 1 is not finite"),
-            (replace(good(), keys::GRIPPER_QPOS, Some(ndarray_f32(&[2], &[f32::INFINITY, 0.0]))), "'robot0_gripper_qpos': value inf at flat index 0"),
-            (replace(good(), keys::EEF_QUAT, Some(Value::from(1))), "'robot0_eef_quat': expected a numpy array"),
-            (request(n, [0.0; 4]), "'robot0_eef_quat' (xyzw) at step 0"),
-            (replace(good(), NOISE_SEED_KEY, Some(Value::from(-1))), "__noise_seed__: expected an integer"),
-            (replace(good(), EPISODE_START_KEY, Some(Value::from("yes"))), "__episode_start__: expected a bool"),
+        let cases: Vec<(Vec<(String, Value)>, String)> = vec![
+            (replace(good(), keys::EEF_POS, None), "missing observation key 'robot0_eef_pos' (float32 or float64 of shape [3])".into()),
+            (replace(good(), keys::IN_HAND, Some(u8_array(&[n + 1, n, 3], 0))), format!("'robot0_eye_in_hand_image': shape [{}, {n}, 3], expected uint8 of shape [{n}, {n}, 3]", n + 1)),
+            (replace(good(), keys::IN_HAND, Some(ndarray_f32(&[n, n, 3], &vec![0.0; n * n * 3]))), "'robot0_eye_in_hand_image': dtype <f4, expected uint8".into()),
+            (replace(good(), keys::EEF_POS, Some(ndarray_f32(&[3], &[0.0, f32::NAN, 0.0]))), "'robot0_eef_pos': value NaN at flat index 1 is not finite".into()),
+            (replace(good(), keys::GRIPPER_QPOS, Some(ndarray_f32(&[2], &[f32::INFINITY, 0.0]))), "'robot0_gripper_qpos': value inf at flat index 0".into()),
+            (replace(good(), keys::EEF_QUAT, Some(Value::from(1))), "'robot0_eef_quat': expected a numpy array".into()),
+            (request(n, [0.0; 4]), "'robot0_eef_quat' (xyzw) at step 0".into()),
+            (replace(good(), NOISE_SEED_KEY, Some(Value::from(-1))), "__noise_seed__: expected an integer".into()),
+            (replace(good(), EPISODE_START_KEY, Some(Value::from("yes"))), "__episode_start__: expected a bool".into()),
         ];
         for (r, message) in cases {
             let e = spec.parse(&r).unwrap_err();
-            assert!(e.contains(message), "{e}\n  should contain: {message}");
+            assert!(e.contains(&message), "{e}\n  should contain: {message}");
         }
     }
 

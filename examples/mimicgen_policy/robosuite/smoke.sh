@@ -12,7 +12,8 @@ trap 'kill "$server" 2>/dev/null || true; rm -rf "$tmp"' EXIT
 export MUJOCO_GL=egl
 
 "$py" "$here/generate.py" --task stack --demos 2 --image-size 40 --output "$tmp/demos.hdf5"
-"$bin" inspect "$tmp/demos.hdf5"
+"$bin" inspect "$tmp/demos.hdf5" | tee "$tmp/inspect.txt"
+grep -q "actions: \[7\] float64 (Absolute7)" "$tmp/inspect.txt"
 "$bin" train --dataset "$tmp/demos.hdf5" --steps 4 --batch-size 4 --out "$tmp/run" --quiet
 grep -q "trained on $tmp/demos.hdf5 (Stack)" "$tmp/run/summary.md"
 grep -q "closed-loop evaluation | none ran" "$tmp/run/summary.md"

@@ -29,8 +29,8 @@ pub enum ActionFormat {
 impl ActionFormat {
     /// The format of a dataset: 10-D is absolute; 7-D is OSC_POSE deltas when `env_args`
     /// says so, as robosuite <= 1.4 (`controller_configs.control_delta`) or robosuite 1.5's
-    /// composite controllers (`controller_configs.body_parts.<arm>.input_type == "delta"`)
-    /// write it, and absolute otherwise (as in the built-in files).
+    /// composite controllers (`controller_configs.body_parts.right.input_type == "delta"`,
+    /// the single arm) write it, and absolute otherwise (as in the built-in files).
     pub fn detect(dataset: &Dataset) -> Self {
         let dim = dataset.demos.first().map_or(7, |d| d.actions.row());
         if dim == 10 {
@@ -38,9 +38,15 @@ impl ActionFormat {
         }
         let controller = &dataset.env_args["env_kwargs"]["controller_configs"];
         let legacy = controller["control_delta"].as_bool().unwrap_or(false);
-        let composite = controller["body_parts"]
-            .as_object()
-            .is_some_and(|parts| parts.values().any(|p| p["input_type"] == "delta"));
+        // A composite configuration lists every part robosuite knows (arms, torso, head, base,
+        // legs) whether the robot has it or not; a single arm is "right".
+        let parts = &controller["body_parts"];
+        let arm = if parts["right"].is_object() {
+            &parts["right"]
+        } else {
+            parts.as_object().and_then(|p| p.values().next()).unwrap_or(&Value::Null)
+        };
+        let composite = arm["input_type"] == "delta";
         if legacy || composite {
             Self::OscDelta
         } else {
@@ -204,10 +210,15 @@ mod tests {
 
     #[test]
     fn robosuite_composite_controllers_give_the_format() {
+        // robosuite's BASIC composite configuration: every part but the arm keeps "delta".
         let composite = |input: &str| {
             serde_json::json!({ "env_kwargs": { "controller_configs": {
                 "type": "BASIC",
-                "body_parts": { "right": { "type": "OSC_POSE", "input_type": input } },
+                "body_parts": {
+                    "left": { "type": "OSC_POSE", "input_type": "delta" },
+                    "right": { "type": "OSC_POSE", "input_type": input },
+                    "torso": { "type": "JOINT_POSITION", "input_type": "delta" },
+                },
             } } })
         };
         assert_eq!(ActionFormat::detect(&dataset(composite("delta"))), ActionFormat::OscDelta);

@@ -58,12 +58,15 @@ fn get<'a>(m: &'a [(String, Value)], k: &str) -> &'a Value {
     &m.iter().find(|(n, _)| n == k).unwrap_or_else(|| panic!("no '{k}'")).1
 }
 
-/// What the server answers: the actions, or the error text.
-fn ask(ws: &mut Ws, request: &Value) -> Result<(Vec<f32>, Vec<(String, Value)>), String> {
+/// A decoded top-level reply.
+type Reply = Vec<(String, Value)>;
+
+/// What the server answers: the actions and the whole reply, or the error text.
+fn ask(ws: &mut Ws, request: &Value) -> Result<(Vec<f32>, Reply), String> {
     ask_raw(ws, Message::binary(protocol::encode(request)))
 }
 
-fn ask_raw(ws: &mut Ws, m: Message) -> Result<(Vec<f32>, Vec<(String, Value)>), String> {
+fn ask_raw(ws: &mut Ws, m: Message) -> Result<(Vec<f32>, Reply), String> {
     ws.send(m).unwrap();
     match ws.read().unwrap() {
         Message::Text(t) => Err(t.as_str().to_string()),

@@ -69,6 +69,13 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 fn main() {
+    // As the program does (`keep_freed_memory` in main.rs): freed memory stays for reuse.
+    // SAFETY: allocator parameters, set before any other thread exists.
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
+    }
     let args: Vec<String> = std::env::args().skip(1).collect();
     let flag = |name: &str| args.iter().position(|a| a == name).map(|i| args[i + 1].clone());
     let requests: usize = flag("--requests").map_or(24, |s| s.parse().expect("a count"));
@@ -101,18 +108,29 @@ fn main() {
     std::thread::spawn(move || server.run_until(stop));
 
     let frame = request(&o);
-    let _ = drive(addr, &frame, 1, 2);
-    let in_process: Vec<f64> = (0..requests)
-        .map(|k| {
-            let t = Instant::now();
-            batcher::infer(&policy, &config, &[&history], &[k as u64], &device).unwrap();
-            1e3 * t.elapsed().as_secs_f64()
-        })
-        .collect();
-    let (_, served) = drive(addr, &frame, 1, requests);
-    let (inp, srv) = (median(in_process), median(served));
+    let (mut ws, _) = tungstenite::connect(format!("ws://{addr}")).expect("connects");
+    ws.read().expect("metadata");
+    // Alternated pairs (in-process call, then the same through the socket), so the machine's
+    // drift hits both alike; the overhead is the median of the pairs' differences.
+    let (mut inp, mut srv, mut diff) = (vec![], vec![], vec![]);
+    for k in 0..requests + 2 {
+        let t = Instant::now();
+        batcher::infer(&policy, &config, &[&history], &[k as u64], &device).unwrap();
+        let a = 1e3 * t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        ws.send(Message::binary(frame.clone())).unwrap();
+        let Message::Binary(_) = ws.read().unwrap() else { panic!("an error reply") };
+        let b = 1e3 * t.elapsed().as_secs_f64();
+        if k >= 2 {
+            inp.push(a);
+            srv.push(b);
+            diff.push(b - a);
+        }
+    }
+    drop(ws);
+    let (inp, srv, over) = (median(inp), median(srv), median(diff));
     println!("policy: {} ({name})", config.method());
-    println!("batch 1: in-process {inp:.2} ms, served {srv:.2} ms (median of {requests}): serving adds {:.2} ms per chunk", srv - inp);
+    println!("batch 1: in-process {inp:.2} ms, served {srv:.2} ms (medians of {requests} alternated pairs): serving adds {over:.2} ms per chunk (median difference)");
     println!("| clients | chunks/s | median round trip (ms) |\n|---|---|---|");
     let mut rows = vec![];
     for clients in [1usize, 4, 16] {
@@ -125,7 +143,7 @@ fn main() {
     }
     let json = serde_json::json!({
         "policy": config.method(), "checkpoint": name,
-        "batch1_in_process_ms": inp, "batch1_served_ms": srv, "serving_overhead_ms": srv - inp,
+        "batch1_in_process_ms": inp, "batch1_served_ms": srv, "serving_overhead_ms": over,
         "concurrent": rows,
     });
     std::fs::write(&out, serde_json::to_string_pretty(&json).unwrap()).expect("writes");

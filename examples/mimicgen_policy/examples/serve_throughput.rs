@@ -1,4 +1,4 @@
-//! Serving speed on loopback: `cargo run --release --example serve_throughput -- [CHECKPOINT]
+//! Serving speed on loopback: `target/release/examples/serve_throughput [CHECKPOINT]
 //! [--requests N] [--out FILE.json]`.
 //!
 //! Starts `serve`'s server in this process on a free port (the checkpoint's policy, or the CPU

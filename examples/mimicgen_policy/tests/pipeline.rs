@@ -241,7 +241,16 @@ fn a_dataset_file_trains_with_offline_metrics_and_generate_never_overwrites() {
     assert!(err.is_finite() && err > 0.0, "{summary}");
     assert_eq!(summary["offline_split"], "train", "4 demos leave no validation demo");
     assert_eq!(summary["episodes"], 0, "no closed-loop episodes without a matching environment");
-    assert!(std::fs::read_to_string(out.join("summary.md")).unwrap().contains("Offline"));
+    // The report names what it trained on, and says that no closed-loop evaluation ran.
+    assert_eq!(summary["dataset"]["train_demos"], 4, "{summary}");
+    assert_eq!(summary["dataset"]["env_name"], "equi_sim/lift");
+    let md = std::fs::read_to_string(out.join("summary.md")).unwrap();
+    assert!(md.contains("Offline"), "{md}");
+    assert!(md.contains(&format!("trained on {f} (equi_sim/lift)")), "{md}");
+    assert!(md.contains("| demonstrations | 4 train") && md.contains("none ran"), "{md}");
+    assert!(!md.contains("success"), "{md}");
+    let config = RunConfig::load(&out.join("config.json")).unwrap();
+    assert_eq!(config.dataset.unwrap().path, file);
     let _ = std::fs::remove_dir_all(&dir);
 }
 

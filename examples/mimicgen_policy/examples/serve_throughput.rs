@@ -69,13 +69,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 fn main() {
-    // As the program does (`keep_freed_memory` in main.rs): freed memory stays for reuse.
-    // SAFETY: allocator parameters, set before any other thread exists.
-    #[cfg(all(target_os = "linux", target_env = "gnu"))]
-    unsafe {
-        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
-        libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
-    }
+    mimicgen_policy::keep_freed_memory();
     let args: Vec<String> = std::env::args().skip(1).collect();
     let flag = |name: &str| args.iter().position(|a| a == name).map(|i| args[i + 1].clone());
     let requests: usize = flag("--requests").map_or(24, |s| s.parse().expect("a count"));

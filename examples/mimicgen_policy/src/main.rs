@@ -516,24 +516,8 @@ impl Options {
     }
 }
 
-/// Keeps the memory a run frees for its next allocations. burn allocates and frees its tensors
-/// at every operation; by default glibc gives the top of the heap back to the system once 128
-/// KiB are free there, and maps large blocks afresh, so each step faults its buffers in again.
-#[cfg(all(target_os = "linux", target_env = "gnu"))]
-fn keep_freed_memory() {
-    // SAFETY: mallopt sets allocator parameters; it is called before any other thread exists.
-    // 32 MiB is the largest mmap threshold glibc accepts.
-    unsafe {
-        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
-        libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
-    }
-}
-
-#[cfg(not(all(target_os = "linux", target_env = "gnu")))]
-fn keep_freed_memory() {}
-
 fn main() -> ExitCode {
-    keep_freed_memory();
+    mimicgen_policy::keep_freed_memory();
     let cli = Cli::parse();
     match main_result(cli) {
         Ok(()) => ExitCode::SUCCESS,

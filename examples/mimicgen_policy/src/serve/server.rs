@@ -8,7 +8,6 @@ use std::io::{Read, Write};
 use std::net::{SocketAddr, TcpListener, TcpStream};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{mpsc, Arc, Mutex};
-use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use burn::tensor::Device;
@@ -38,7 +37,6 @@ struct Shared {
 pub struct Server {
     listener: TcpListener,
     shared: Arc<Shared>,
-    worker: JoinHandle<()>,
 }
 
 impl Server {
@@ -59,7 +57,7 @@ impl Server {
         listener
             .set_nonblocking(true)
             .map_err(|e| Error::Invalid(format!("cannot listen on {addr}: {e}")))?;
-        let (jobs, worker) = batcher::spawn(policy, config.clone(), device, max_batch);
+        let (jobs, _worker) = batcher::spawn(policy, config.clone(), device, max_batch);
         let shared = Arc::new(Shared {
             metadata: protocol::encode(&protocol::from_json(metadata)),
             spec: ObservationSpec::new(config),
@@ -68,7 +66,7 @@ impl Server {
             seeds: Mutex::new(rand::rngs::StdRng::seed_from_u64(seed)),
             verbose: true,
         });
-        Ok(Self { listener, shared, worker })
+        Ok(Self { listener, shared })
     }
 
     /// The address it listens on.
@@ -97,9 +95,6 @@ impl Server {
                 Err(e) => eprintln!("serve: accept failed: {e}"),
             }
         }
-        drop(self.listener);
-        drop(self.shared);
-        let _ = self.worker;
         Ok(())
     }
 }

@@ -21,6 +21,16 @@ pub enum DiffusionError {
         /// The number of training timesteps.
         train_timesteps: usize,
     },
+    /// A timestep in range but not in the sampler's current inference schedule.
+    #[error("timestep {timestep} is not in the {sampler} inference schedule ({schedule}): step at one of its timesteps, or set_timesteps first")]
+    OffSchedule {
+        /// The timestep.
+        timestep: usize,
+        /// The sampler.
+        sampler: String,
+        /// The schedule, summarised.
+        schedule: String,
+    },
     /// A tensor shape the operation cannot take.
     #[error("{what}: {reason}")]
     Shape {

@@ -1,7 +1,7 @@
 //! DDPM / DDIM against diffusers: betas, alphas_cumprod, add_noise, step outputs (epsilon and
 //! sample prediction, clipping on and off, DDIM eta 0 and 1, set_alpha_to_one, steps_offset).
-//! Vectors from `reference/diffusers_schedulers.py` (diffusers 0.43, float32), compared to
-//! 1e-6 absolute + 1e-6 relative.
+//! Vectors from `reference/diffusers_schedulers.py` (diffusers 0.43, torch 2.16, float32),
+//! compared to 1e-6 absolute + 1e-6 relative; betas and alphas_cumprod to the bit.
 
 use std::collections::HashMap;
 
@@ -103,11 +103,11 @@ fn ddpm_steps_match_diffusers() {
                     if t > 0 {
                         close(
                             &format!("{tag}.std"),
-                            &[s.variance(t).sqrt() as f64],
+                            &[s.variance(t).unwrap().sqrt() as f64],
                             &r[&format!("{tag}.std")],
                         );
                     }
-                    let prev = s.previous_timestep(t).map(|p| p as f64).unwrap_or(-1.0);
+                    let prev = s.previous_timestep(t).unwrap().map(|p| p as f64).unwrap_or(-1.0);
                     close(&format!("{tag}.prev_t"), &[prev], &r[&format!("{tag}.prev_t")]);
                     checked += 1;
                 }
@@ -191,4 +191,40 @@ fn bad_scheduler_input_is_an_error() {
     assert!(DdimSchedulerConfig::new().init(101).is_err());
     let e = s.add_noise(pattern(1.0, &dev), pattern(2.0, &dev), &[1]).unwrap_err();
     assert!(e.to_string().contains("add_noise"), "{e}");
+}
+
+#[test]
+fn betas_and_alphas_cumprod_match_diffusers_to_the_bit() {
+    // diffusers holds both as float32; the linear schedules come from torch's float32 linspace.
+    let r = reference();
+    for (name, schedule) in SCHEDULES {
+        for t in [1usize, 2, 7, 1000, 1001] {
+            let s = DdpmSchedulerConfig::new()
+                .with_beta_schedule(schedule)
+                .with_num_train_timesteps(t)
+                .init()
+                .unwrap();
+            let key = format!("{name}.T{t}.betas");
+            let want = &r[&key];
+            assert_eq!(s.betas().len(), want.len(), "{key}: length");
+            let off: Vec<usize> =
+                (0..t).filter(|&i| s.betas()[i] as f32 != want[i] as f32).collect();
+            assert!(
+                off.is_empty(),
+                "{key}: {} of {t} differ from diffusers, first {:?}",
+                off.len(),
+                off.first()
+            );
+            let key = format!("{name}.T{t}.alphas_cumprod");
+            let want = &r[&key];
+            let off: Vec<usize> =
+                (0..t).filter(|&i| s.alphas_cumprod()[i] != want[i] as f32).collect();
+            assert!(
+                off.is_empty(),
+                "{key}: {} of {t} differ from diffusers, first {:?}",
+                off.len(),
+                off.first()
+            );
+        }
+    }
 }

@@ -7,17 +7,35 @@ use crate::error::DiffusionError;
 /// How the betas are spaced over the training timesteps.
 #[derive(Config, Debug, Copy, PartialEq)]
 pub enum BetaSchedule {
-    /// `linspace(beta_start, beta_end, T)`.
+    /// `linspace(beta_start, beta_end, T)` (float32, as torch spaces it).
     Linear,
-    /// `linspace(sqrt(beta_start), sqrt(beta_end), T)^2`.
+    /// `linspace(sqrt(beta_start), sqrt(beta_end), T)^2` (float32).
     ScaledLinear,
     /// The Glide cosine schedule: `beta_i = min(1 - abar((i+1)/T) / abar(i/T), 0.999)` with
     /// `abar(t) = cos((t + 0.008) / 1.008 * pi / 2)^2` (Diffusion Policy's choice).
     SquaredCosCapV2,
 }
 
-fn linspace(a: f64, b: f64, n: usize) -> Vec<f64> {
-    (0..n).map(|i| if n == 1 { a } else { a + (b - a) * i as f64 / (n - 1) as f64 }).collect()
+/// `torch.linspace(a, b, n, dtype=torch.float32)` to the bit, as diffusers makes its linear
+/// betas: the ends rounded to f32, `step = (b - a) / (n - 1)` in f32, the first half counted up
+/// from `a` (`a + step i`) and the second half down from `b` (`b - step (n - 1 - i)`), each one
+/// fused multiply-add, as torch's x86 kernels (built with FMA) compute them.
+fn linspace_f32(a: f64, b: f64, n: usize) -> Vec<f32> {
+    let (start, end) = (a as f32, b as f32);
+    if n == 1 {
+        return vec![start];
+    }
+    let step = (end - start) / (n - 1) as f32;
+    let half = n / 2;
+    (0..n)
+        .map(|i| {
+            if i < half {
+                step.mul_add(i as f32, start)
+            } else {
+                (-step).mul_add((n - 1 - i) as f32, end)
+            }
+        })
+        .collect()
 }
 
 /// The betas of a schedule over `t` timesteps.
@@ -39,10 +57,13 @@ pub fn betas(
         ));
     }
     Ok(match schedule {
-        BetaSchedule::Linear => linspace(beta_start, beta_end, t),
-        BetaSchedule::ScaledLinear => {
-            linspace(beta_start.sqrt(), beta_end.sqrt(), t).into_iter().map(|b| b * b).collect()
+        BetaSchedule::Linear => {
+            linspace_f32(beta_start, beta_end, t).into_iter().map(f64::from).collect()
         }
+        BetaSchedule::ScaledLinear => linspace_f32(beta_start.sqrt(), beta_end.sqrt(), t)
+            .into_iter()
+            .map(|b| f64::from(b * b))
+            .collect(),
         BetaSchedule::SquaredCosCapV2 => {
             let abar = |x: f64| ((x + 0.008) / 1.008 * std::f64::consts::FRAC_PI_2).cos().powi(2);
             (0..t)

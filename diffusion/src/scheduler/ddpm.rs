@@ -109,10 +109,23 @@ impl DdpmScheduler {
         Ok(())
     }
 
-    /// The timestep that follows `t` in the inference schedule (`None` after the last).
-    pub fn previous_timestep(&self, t: usize) -> Option<usize> {
-        let i = self.timesteps.iter().position(|&x| x == t)?;
-        self.timesteps.get(i + 1).copied()
+    /// The timestep that follows `t` in the inference schedule (`None` after the last); an
+    /// error for a timestep the schedule does not hold, as diffusers raises.
+    pub fn previous_timestep(&self, t: usize) -> crate::Result<Option<usize>> {
+        self.check(t)?;
+        let Some(i) = self.timesteps.iter().position(|&x| x == t) else {
+            let ts = &self.timesteps;
+            let schedule = match ts.len() {
+                0..=6 => format!("{ts:?}"),
+                n => format!("{n} steps: {}, {}, {}, ..., {}", ts[0], ts[1], ts[2], ts[n - 1]),
+            };
+            return Err(DiffusionError::OffSchedule {
+                timestep: t,
+                sampler: "DDPM".into(),
+                schedule,
+            });
+        };
+        Ok(self.timesteps.get(i + 1).copied())
     }
 
     /// The forward process `sqrt(abar_t) x_0 + sqrt(1 - abar_t) noise`, one timestep per batch
@@ -149,17 +162,16 @@ impl DdpmScheduler {
     }
 
     /// The posterior variance `(1 - abar_prev) / (1 - abar_t) beta_t`, clamped at 1e-20.
-    pub fn variance(&self, t: usize) -> f32 {
-        let (ab, ab_prev) = self.alpha_pair(t);
-        let beta_t = 1.0 - ab / ab_prev;
-        ((1.0 - ab_prev) / (1.0 - ab) * beta_t).max(1e-20)
+    pub fn variance(&self, t: usize) -> crate::Result<f32> {
+        let (ab, ab_prev) = self.alpha_pair(t)?;
+        Ok(posterior_variance(ab, ab_prev))
     }
 
     /// `(abar_t, abar_prev)` in float32: diffusers forms every coefficient in float32, and
     /// `1 - abar_t / abar_prev` cancels, so matching it means doing the same.
-    fn alpha_pair(&self, t: usize) -> (f32, f32) {
-        let prev = self.previous_timestep(t).map(|p| self.alphas_cumprod[p]).unwrap_or(1.0);
-        (self.alphas_cumprod[t], prev)
+    fn alpha_pair(&self, t: usize) -> crate::Result<(f32, f32)> {
+        let prev = self.previous_timestep(t)?.map(|p| self.alphas_cumprod[p]).unwrap_or(1.0);
+        Ok((self.alphas_cumprod[t], prev))
     }
 
     /// One reverse step from `sample` at timestep `t`. `noise` is the Gaussian draw for t > 0
@@ -182,7 +194,7 @@ impl DdpmScheduler {
                 ),
             });
         }
-        let (ab, ab_prev) = self.alpha_pair(t);
+        let (ab, ab_prev) = self.alpha_pair(t)?;
         let (bt, bt_prev) = (1.0 - ab, 1.0 - ab_prev);
         let alpha_t = ab / ab_prev;
         let beta_t = 1.0 - alpha_t;
@@ -201,8 +213,47 @@ impl DdpmScheduler {
             let eps = noise.unwrap_or_else(|| {
                 Tensor::random(sample.dims(), Distribution::Normal(0.0, 1.0), &sample.device())
             });
-            prev = prev + eps * self.variance(t).sqrt();
+            prev = prev + eps * posterior_variance(ab, ab_prev).sqrt();
         }
         Ok(StepOutput { prev_sample: prev, pred_original_sample: x0 })
+    }
+}
+
+/// `(1 - abar_prev) / (1 - abar_t) beta_t` with `beta_t = 1 - abar_t / abar_prev`, clamped at
+/// 1e-20 (float32, as diffusers forms it).
+fn posterior_variance(ab: f32, ab_prev: f32) -> f32 {
+    let beta_t = 1.0 - ab / ab_prev;
+    ((1.0 - ab_prev) / (1.0 - ab) * beta_t).max(1e-20)
+}
+
+#[cfg(test)]
+mod tests {
+    use burn::tensor::{Device, Tensor};
+
+    use super::*;
+
+    #[test]
+    fn a_step_off_the_inference_schedule_is_refused_by_name() {
+        let device = Device::flex();
+        let mut s = DdpmSchedulerConfig::new().init().unwrap();
+        s.set_timesteps(10).unwrap(); // 90, 80, ..., 0
+        let x = || Tensor::<3>::zeros([1, 2, 3], &device);
+        // On the schedule: the step after 90 is 80, and 0 is the last.
+        assert_eq!(s.previous_timestep(90).unwrap(), Some(80));
+        assert_eq!(s.previous_timestep(0).unwrap(), None);
+        assert!(s.step(x(), 90, x(), Some(x())).is_ok());
+        // In range, off the schedule: diffusers raises; treating it as the last step (abar_prev
+        // = 1) would return a wrong sample.
+        let err = s.step(x(), 95, x(), Some(x())).unwrap_err();
+        assert!(matches!(err, DiffusionError::OffSchedule { timestep: 95, .. }), "{err}");
+        let msg = err.to_string();
+        assert!(
+            msg.contains("timestep 95") && msg.contains("10 steps: 90, 80, 70, ..., 0"),
+            "{msg}"
+        );
+        assert!(s.variance(95).is_err());
+        // Out of range stays the range error.
+        let err = s.step(x(), 100, x(), None).unwrap_err();
+        assert!(matches!(err, DiffusionError::Timestep { timestep: 100, .. }), "{err}");
     }
 }

@@ -66,6 +66,13 @@ def main():
                             out = ddim.step(model_out, t, sample, eta=eta, variance_noise=var_noise)
                             put(f"{tag}.t{t}.eta{int(eta)}.prev", out.prev_sample)
                             put(f"{tag}.t{t}.eta{int(eta)}.x0", out.pred_original_sample)
+    # Longer schedules, compared bit for bit: torch's float32 linspace (the linear betas) rounds
+    # unlike an f64 linspace cast to float32 in about a third of 1000 values.
+    for schedule in ("linear", "scaled_linear", "squaredcos_cap_v2"):
+        for steps in (1, 2, 7, 1000, 1001):
+            s = DDPMScheduler(num_train_timesteps=steps, beta_schedule=schedule)
+            put(f"{schedule}.T{steps}.betas", s.betas)
+            put(f"{schedule}.T{steps}.alphas_cumprod", s.alphas_cumprod)
     here = os.path.dirname(os.path.abspath(__file__))
     with open(os.path.join(here, "diffusers_schedulers.txt"), "w") as f:
         f.write("\n".join(lines) + "\n")

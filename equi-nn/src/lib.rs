@@ -9,6 +9,29 @@
 //! - [`FrameAveraging`]: C_N-equivariance (or invariance) for any image encoder;
 //! - [`conv2d`] and [`group_norm`]: burn's conv2d and GroupNorm with their own training backward
 //!   on the CPU backends; [`elu`](mod@elu): ELU as one fused operation there.
+//!
+//! An [`R2Conv`] commutes with the group: transforming the input by `g` transforms the output
+//! by `g` (exactly for quarter turns of the pixel grid):
+//!
+//! ```
+//! use burn::tensor::{Device, Distribution, Tensor};
+//! use equi_core::Group;
+//! use equi_nn::{FieldType, GeometricTensor, R2ConvConfig};
+//!
+//! # fn main() -> equi_nn::Result<()> {
+//! let device = Device::flex();
+//! let c8 = Group::cyclic(8)?;
+//! let (rgb, hidden) = (FieldType::trivial(c8, 3), FieldType::regular(c8, 2));
+//! let conv = R2ConvConfig::new(rgb.clone(), hidden, 3).with_padding(1).init(&device)?;
+//! let x = GeometricTensor::new(Tensor::random([1, 3, 16, 16], Distribution::Default, &device), rgb)?;
+//! let g = c8.element(2)?; // a quarter turn
+//! let gy = conv.forward(x.clone())?.transform(g)?.tensor; // g . conv(x): [1, 16, 16, 16]
+//! let yg = conv.forward(x.transform(g)?)?.tensor; // conv(g . x)
+//! let diff: f32 = (gy - yg).abs().max().into_scalar();
+//! assert!(diff < 1e-4);
+//! # Ok(())
+//! # }
+//! ```
 #![warn(missing_docs)]
 
 // The backend extension names ndarray, which burn 0.22 deprecates in favour of flex.

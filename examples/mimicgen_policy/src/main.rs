@@ -519,12 +519,26 @@ impl Options {
 fn main() -> ExitCode {
     mimicgen_policy::keep_freed_memory();
     let cli = Cli::parse();
+    if !matches!(cli.command, Some(Command::Serve { .. })) {
+        exit_quietly_on_closed_pipe();
+    }
     match main_result(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e}");
             ExitCode::FAILURE
         }
+    }
+}
+
+/// `mimicgen_policy inspect F | head` ends when `head` does, as Unix tools do, instead of
+/// panicking in `println!`. Rust ignores SIGPIPE so that writes fail with an error; `serve`
+/// keeps that, since a client that goes away must not stop the server.
+fn exit_quietly_on_closed_pipe() {
+    #[cfg(unix)]
+    // SAFETY: restoring a signal's default disposition; no handler runs.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
 }
 

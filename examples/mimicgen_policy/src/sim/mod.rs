@@ -1,5 +1,5 @@
 //! The built-in tabletop simulator: world and kinematics ([`world`]), tasks and levels
-//! ([`task`]), episodes with robomimic-style observations ([`env`]) and batches of episodes
+//! ([`task`]), episodes with robomimic-style observations ([`env`](mod@env)) and batches of episodes
 //! ([`vec_env`]).
 
 pub mod env;

@@ -7,7 +7,9 @@ the demonstration file's env_args give the task, cameras and eye-in-hand field o
 actions from the server through openpi-client's WebsocketClientPolicy: one request per action
 chunk, each chunk's absolute [pos, axis-angle, gripper] actions executed as they are. An
 episode succeeds when robosuite's own success check passes. Writes summary.json, summary.md
-and rollout.gif (episode 0: eye-in-hand and agentview side by side) into --out.
+(success, the episodes that grasped and lifted the cube to pick, lengths, latency),
+rollout.gif (episode 0: eye-in-hand and agentview side by side) and failure.gif (the first
+failed episode of the first client process) into --out.
 """
 
 import argparse
@@ -70,9 +72,10 @@ def run_episodes(job):
         history = collections.deque(maxlen=n_obs)
         chunk, calls, frames = [], [], []
         success, steps, env_seconds = False, 0, 0.0
+        grasped = lifted = False
         for t in range(max_steps):
             o = common.policy_obs(obs)
-            if record and i == 0:
+            if record:
                 frames.append(np.concatenate([o[common.IN_HAND + "_image"], o[common.EXTERNAL + "_image"]], axis=1))
             while len(history) < n_obs:
                 history.append(o)
@@ -92,13 +95,27 @@ def run_episodes(job):
             obs, _, _, _ = env.step(chunk.pop(0))
             env_seconds += time.perf_counter() - start
             steps = t + 1
+            g, l = stages(env)
+            grasped, lifted = grasped or g, lifted or l
             if env._check_success():
                 success = True
                 break
-        out.append({"seed": seed, "success": success, "steps": steps, "calls": calls,
-                    "env_seconds": env_seconds, "frames": frames})
+        # Worker 0 keeps the frames of its first episode and of its first failure.
+        keep = record and (i == 0 or (not success and not any(not r["success"] and r["frames"] for r in out)))
+        out.append({"seed": seed, "success": success, "steps": steps, "calls": calls, "grasped": grasped,
+                    "lifted": lifted, "env_seconds": env_seconds, "frames": frames if keep else []})
         print(f"episode seed {seed}: {'success' if success else 'failure'} in {steps} steps", flush=True)
     return out
+
+
+def stages(env):
+    """(the gripper holds the cube to pick, that cube is 4 cm above the table), as robosuite's
+    staged rewards test them."""
+    cube = env.cubeA if hasattr(env, "cubeA") else env.cube
+    body = env.sim.model.body_name2id(cube.root_body)
+    grasped = env._check_grasp(gripper=env.robots[0].gripper, object_geoms=cube)
+    lifted = env.sim.data.body_xpos[body][2] > env.table_offset[2] + 0.04
+    return bool(grasped), bool(lifted)
 
 
 def save_gif(path, frames, every=2):
@@ -136,9 +153,12 @@ def main():
             results = [r for rs in pool.map(run_episodes, jobs) for r in rs]
     wall = time.time() - start
     results.sort(key=lambda r: r["seed"])
-    frames = next((r["frames"] for r in results if r["frames"]), [])
-    if frames:
-        save_gif(os.path.join(a.out, "rollout.gif"), frames)
+    first = next((r for r in results if r["frames"]), None)
+    if first:
+        save_gif(os.path.join(a.out, "rollout.gif"), first["frames"])
+    failure = next((r for r in results if r["frames"] and not r["success"]), None)
+    if failure:
+        save_gif(os.path.join(a.out, "failure.gif"), failure["frames"])
     k, n = sum(r["success"] for r in results), len(results)
     lengths = [r["steps"] for r in results]
     ok_lengths = [r["steps"] for r in results if r["success"]]
@@ -157,6 +177,9 @@ def main():
         "success_ci95": wilson_95(k, n),
         "mean_episode_length": float(np.mean(lengths)) if lengths else 0.0,
         "mean_success_length": float(np.mean(ok_lengths)) if ok_lengths else None,
+        "grasped": sum(r["grasped"] for r in results),
+        "lifted": sum(r["lifted"] for r in results),
+        "failure_gif_seed": failure["seed"] if failure else None,
         "policy_calls": len(round_trips),
         "policy_round_trip_ms_median": float(np.median(round_trips)) if round_trips else None,
         "policy_round_trip_ms_mean": float(np.mean(round_trips)) if round_trips else None,
@@ -164,20 +187,23 @@ def main():
         "env_step_seconds_mean": sum(r["env_seconds"] for r in results) / max(env_steps, 1),
         "workers": len(jobs),
         "wall_seconds": wall,
-        "per_episode": [{k2: r[k2] for k2 in ("seed", "success", "steps")} for r in results],
+        "per_episode": [{k2: r[k2] for k2 in ("seed", "success", "steps", "grasped", "lifted")} for r in results],
     }
     with open(os.path.join(a.out, "summary.json"), "w") as f:
         json.dump(summary, f, indent=2)
     lo, hi = summary["success_ci95"]
+    ok_mean = f"{summary['mean_success_length']:.1f}" if ok_lengths else "none"
     md = (
         f"# {meta.get('method')} (step {meta.get('checkpoint_step')}) in robosuite {task}\n\n| | |\n|---|---|\n"
         f"| success | **{100 * k / max(n, 1):.1f}%** ({k}/{n}), 95% CI [{100 * lo:.1f}, {100 * hi:.1f}] |\n"
-        f"| episode length | {summary['mean_episode_length']:.1f} steps (successful: {summary['mean_success_length']}) |\n"
+        f"| grasped the cube to pick / lifted it | {summary['grasped']}/{n} / {summary['lifted']}/{n} |\n"
+        f"| episode length | {summary['mean_episode_length']:.1f} steps (successful: {ok_mean}) |\n"
         f"| policy round trip (median, through openpi-client) | {summary['policy_round_trip_ms_median']:.1f} ms |\n"
         f"| server inference (median) | {summary['server_infer_ms_median']:.1f} ms |\n"
         f"| robosuite step (mean) | {1e3 * summary['env_step_seconds_mean']:.1f} ms |\n"
         f"| trained on | {summary['trained_on']} |\n"
         f"| wall time | {wall:.1f} s ({len(jobs)} client process(es)) |\n\n![rollout](rollout.gif)\n"
+        + (f"\nA failure (seed {failure['seed']}): ![failure](failure.gif)\n" if failure else "")
     )
     with open(os.path.join(a.out, "summary.md"), "w") as f:
         f.write(md)

@@ -27,8 +27,9 @@ for _ in $(seq 100); do
 done
 curl -fs "http://127.0.0.1:$port/healthz"
 "$py" "$here/evaluate.py" --port "$port" --episodes 1 --max-steps 24 --out "$tmp/eval"
-"$py" -c "import json, sys; s = json.load(open(sys.argv[1])); assert s['episodes'] == 1 and s['policy_calls'] == 3, s" "$tmp/eval/summary.json"
+"$py" -c "import json, sys; s = json.load(open(sys.argv[1])); assert s['episodes'] == 1 and s['policy_calls'] == 3 and s['successes'] == 0 and s['grasped'] == 0, s" "$tmp/eval/summary.json"
 test -s "$tmp/eval/rollout.gif"
+test -s "$tmp/eval/failure.gif"  # 24 steps are too few to stack
 
 kill -INT "$server"
 wait "$server"

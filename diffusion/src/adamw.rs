@@ -41,7 +41,7 @@ impl FusedAdamW {
 
     /// Whether a parameter on `device` of `dtype` takes the fused pass.
     pub fn fuses(device: &Device, dtype: DType) -> bool {
-        equi_nn::conv2d::is_cpu(device) && dtype == DType::F32
+        equi_nn::kernels::is_cpu(device) && dtype == DType::F32
     }
 
     /// One step on host values: updates `p`, and `m`, `v` (ignored at time 1, when they start

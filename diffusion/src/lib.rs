@@ -3,7 +3,8 @@
 //! - [`scheduler`]: DDPM and DDIM with diffusers' numerics (betas, alphas_cumprod, add_noise,
 //!   step), checked against vectors produced by diffusers.
 //!
-//! - [`unet`]: Diffusion Policy's ConditionalUnet1d, loading its state_dicts (safetensors).
+//! - [`unet`]: Diffusion Policy's ConditionalUnet1d, loading its state_dicts (safetensors);
+//!   [`kernels`]: the CPU fast paths its layers call.
 //!
 //! - [`normalizer`]: Diffusion Policy's LinearNormalizer; [`ema`]: EMAModel's schedule.
 //!
@@ -40,6 +41,7 @@
 pub mod adamw;
 pub mod ema;
 pub mod error;
+pub mod kernels;
 pub mod normalizer;
 pub mod policy;
 pub mod scheduler;

@@ -7,8 +7,8 @@
 //!   restriction to subgroups;
 //! - [`encoder`]: the paper's equivariant ResNet encoder and the CNN baseline;
 //! - [`FrameAveraging`]: C_N-equivariance (or invariance) for any image encoder;
-//! - [`conv2d`] and [`group_norm`]: burn's conv2d and GroupNorm with their own training backward
-//!   on the CPU backends; [`elu`](mod@elu): ELU as one fused operation there.
+//! - [`kernels`]: CPU fast paths (conv2d and its backward, GroupNorm, ELU) that the layers call,
+//!   each computing what burn's operation computes.
 //!
 //! An [`R2Conv`] commutes with the group: transforming the input by `g` transforms the output
 //! by `g` (exactly for quarter turns of the pixel grid):
@@ -34,26 +34,19 @@
 //! ```
 #![warn(missing_docs)]
 
-// The backend extension names ndarray, which burn 0.22 deprecates in favour of flex.
-#[allow(deprecated)]
-pub mod conv2d;
-pub mod elementwise;
-#[allow(deprecated)]
-pub mod elu;
 pub mod encoder;
 pub mod error;
 pub mod field_type;
 pub mod frame_averaging;
 pub mod geometric_tensor;
-// The backend extension names ndarray, which burn 0.22 deprecates in favour of flex.
+// The backend extensions name ndarray, which burn 0.22 deprecates in favour of flex.
 #[allow(deprecated)]
-pub mod group_norm;
+pub mod kernels;
 pub mod normalization;
 pub mod pointwise;
 pub mod pooling;
 pub mod r2conv;
 pub mod restriction;
-pub mod tiled_conv;
 
 pub use error::{NnError, Result};
 pub use field_type::{FieldRun, FieldType};

@@ -23,7 +23,7 @@ impl Nonlinearity {
     pub fn apply<const D: usize>(self, x: Tensor<D>) -> Tensor<D> {
         match self {
             Self::Relu => relu(x),
-            Self::Elu(alpha) => crate::elu::elu(x, alpha),
+            Self::Elu(alpha) => crate::kernels::elu(x, alpha),
         }
     }
 }

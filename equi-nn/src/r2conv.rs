@@ -8,7 +8,7 @@
 
 use std::sync::Arc;
 
-use crate::conv2d::conv2d;
+use crate::kernels::conv2d;
 use burn::module::{Module, Param};
 use burn::nn::conv::Conv2d;
 use burn::nn::PaddingConfig2d;

@@ -12,11 +12,11 @@ use burn::module::Module;
 use burn::nn::conv::{Conv1d, Conv1dConfig};
 use burn::nn::{GroupNorm, GroupNormConfig, Linear, LinearConfig, PaddingConfig1d};
 use burn::tensor::{Device, Tensor, TensorData};
-use equi_nn::group_norm::group_norm;
+use equi_nn::kernels::group_norm;
 
-use super::mish::mish;
+use crate::kernels::mish;
 
-use super::matmul_conv::MatmulConv1d;
+use crate::kernels::MatmulConv1d;
 
 /// Conv1d -> GroupNorm -> Mish.
 #[derive(Module, Debug)]

@@ -19,9 +19,9 @@ use burn::tensor::{Device, Tensor};
 use super::blocks::{
     sinusoidal_embedding, ConditionalResidualBlock1d, Conv1dBlock, ResidualBlockConvs,
 };
-use super::matmul_conv::MatmulConv1d;
-use super::mish::mish;
 use crate::error::DiffusionError;
+use crate::kernels::mish;
+use crate::kernels::MatmulConv1d;
 
 /// Configuration of a [`ConditionalUnet1d`]; defaults follow the paper.
 #[derive(Config, Debug)]

@@ -4,10 +4,10 @@
 //! per entry, so it splits as `Mish(step(t)) W_s + (Mish(g) W_g + b)`. Within a chunk `g` is
 //! fixed and `t` runs over the scheduler's timesteps: the global half is computed once, the step
 //! half is tabulated for all timesteps with one product per block, and the convolution weights
-//! are laid out once ([`MatmulConv1d`](super::MatmulConv1d)). A denoising step then reads only
+//! are laid out once ([`MatmulConv1d`](crate::kernels::MatmulConv1d)). A denoising step then reads only
 //! the convolution and norm weights.
 
-use super::mish::mish;
+use crate::kernels::mish;
 use burn::tensor::Tensor;
 
 use super::conditional_unet1d::{ConditionalUnet1d, UnetConvs};

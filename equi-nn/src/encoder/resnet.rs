@@ -11,7 +11,7 @@ use burn::config::Config;
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 
-use crate::conv2d::forward_conv2d;
+use crate::kernels::forward_conv2d;
 use burn::nn::{
     BatchNorm, BatchNormConfig, GroupNorm, GroupNormConfig, Linear, LinearConfig, PaddingConfig2d,
 };
@@ -52,7 +52,7 @@ impl Norm {
     fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         match self {
             Norm::Batch(n) => n.forward(x),
-            Norm::Group(n) => crate::group_norm::group_norm(n, x),
+            Norm::Group(n) => crate::kernels::group_norm(n, x),
         }
     }
 }

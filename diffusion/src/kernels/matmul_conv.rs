@@ -15,7 +15,7 @@
 //! backward is two matrix products and the slices' scatter, where burn's conv1d backward runs a
 //! transposed convolution (the CPU preset's U-Net, forward + backward at batch 16 on flex:
 //! 0.10-0.12 s -> 0.07-0.08 s). On flex and ndarray, with a bias, the columns, the product and
-//! the bias are one differentiable operation ([`super::conv1d_op`]) that computes the burn-op
+//! the bias are one differentiable operation (`conv1d_op.rs`) that computes the burn-op
 //! composition's output and gradients bit for bit with fewer copies.
 
 use std::sync::{Arc, OnceLock};
@@ -24,7 +24,7 @@ use burn::nn::conv::{Conv1d, ConvTranspose1d};
 use burn::nn::PaddingConfig1d;
 use burn::tensor::{DType, Tensor, TensorData};
 
-use equi_nn::conv2d::is_cpu;
+use equi_nn::kernels::is_cpu;
 
 use super::conv1d_op::{matmul_conv1d, Geometry};
 use super::skinny_matmul::{skinny_matmul, MAX_SKINNY_N};

@@ -25,11 +25,10 @@ use burn::backend::{
 use burn::nn::conv::Conv2d;
 use burn::nn::PaddingConfig2d;
 use burn::tensor::ops::ConvOptions;
-use burn::tensor::{DType, Device, Shape, Slice, Tensor, TensorData};
+use burn::tensor::{DType, Shape, Slice, Tensor, TensorData};
 use std::any::TypeId;
 
-use crate::group_norm::host;
-use crate::tiled_conv;
+use super::{host, is_cpu, tiled_conv};
 
 /// Below about 2^30 multiply-adds (the CPU preset's layers at batch 16: 4e7 to 5e7) burn's
 /// backward is as fast or faster: the products' copies cost more than they save there. The
@@ -365,12 +364,6 @@ fn cpu_conv2d(
     })
 }
 
-/// Whether `device` is a CPU backend (flex or ndarray, with or without autodiff), where host
-/// products and this module's backward apply.
-pub fn is_cpu(device: &Device) -> bool {
-    *device == Device::flex() || *device == Device::ndarray()
-}
-
 /// Multiply-adds of the forward: `B C_out H' W' (C_in / groups) k_h k_w`.
 fn multiply_adds(x: &[usize; 4], weight: &[usize; 4], options: &ConvOptions<2>) -> usize {
     let out = |i: usize| {
@@ -394,27 +387,10 @@ pub fn forward_conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
 }
 
 #[cfg(test)]
-pub(crate) mod tests {
+mod tests {
     use super::*;
-    use burn::tensor::TensorData;
-
-    /// Deterministic values in [-scale, scale) (the device's generator is shared by parallel tests).
-    pub(crate) fn values<const D: usize>(
-        shape: [usize; D],
-        seed: u64,
-        scale: f32,
-        device: &Device,
-    ) -> Tensor<D> {
-        let mut state = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-        let n: usize = shape.iter().product();
-        let v: Vec<f32> = (0..n)
-            .map(|_| {
-                state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-                scale * (2.0 * ((state >> 40) as f32 / (1u64 << 24) as f32) - 1.0)
-            })
-            .collect();
-        Tensor::from_data(TensorData::new(v, shape), device)
-    }
+    use crate::kernels::testing::{differing_bits, max_rel, values};
+    use burn::tensor::Device;
 
     /// Output, input gradient, weight gradient and bias gradient of `conv` for a fixed loss.
     fn run(
@@ -438,17 +414,6 @@ pub(crate) mod tests {
             vec(w.grad(&grads).unwrap()),
             b.grad(&grads).unwrap().into_data().try_to_vec::<f32>().unwrap(),
         ]
-    }
-
-    /// How many values of `a` differ from `b` in their bit pattern.
-    pub(crate) fn differing_bits(a: &[f32], b: &[f32]) -> usize {
-        assert_eq!(a.len(), b.len());
-        a.iter().zip(b).filter(|(p, q)| p.to_bits() != q.to_bits()).count()
-    }
-
-    pub(crate) fn max_rel(a: &[f32], b: &[f32]) -> f32 {
-        let scale = b.iter().fold(0f32, |m, v| m.max(v.abs())).max(1e-6);
-        a.iter().zip(b).fold(0f32, |m, (p, q)| m.max((p - q).abs())) / scale
     }
 
     #[test]

@@ -1,6 +1,6 @@
 //! The autodiff half of a fused element-wise operation on the CPU backends: the forward
 //! computes each output and its slope `dy/dx` in one pass over a host copy of the input, and
-//! the backward is `dx = dy * slope`, one product per element. [`elu`](crate::elu) and the
+//! the backward is `dx = dy * slope`, one product per element. [`elu`](mod@super::elu) and the
 //! U-Net's Mish are built on it.
 
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
@@ -11,7 +11,7 @@ use burn::backend::tensor::FloatTensor;
 use burn::backend::{Autodiff, Backend, TensorMetadata};
 use burn::tensor::{Shape, TensorData};
 
-use crate::group_norm::host;
+use super::host;
 
 #[derive(Debug)]
 struct SlopeBackward;

@@ -21,7 +21,7 @@ use burn::backend::{
     backend_extension, Autodiff, Backend, Dispatch, Flex, NdArray, TensorMetadata,
 };
 use burn::tensor::{Shape, Tensor, TensorData};
-use equi_nn::group_norm::host;
+use equi_nn::kernels::host;
 
 /// Where the columns read the input: kernel `k`, stride `s`, zeros at the ends and between
 /// samples.

@@ -20,6 +20,8 @@ use burn::backend::{backend_extension, Autodiff, Backend, Flex, NdArray, TensorM
 use burn::nn::GroupNorm;
 use burn::tensor::{DType, Shape, Tensor, TensorData};
 
+use super::host;
+
 /// Values from which the work is split over threads (below, one thread is faster).
 const PARALLEL_FROM: usize = 1 << 18;
 
@@ -50,15 +52,6 @@ pub trait GroupNormFused: Backend {
 
 impl GroupNormFused for Flex {}
 impl GroupNormFused for NdArray {}
-
-/// An f32 CPU tensor's values on the host (for the CPU backend extensions: this one and
-/// `diffusion`'s fused Mish).
-pub fn host<B: Backend>(t: FloatTensor<B>) -> Vec<f32> {
-    burn::tensor::read_sync(B::float_into_data(t))
-        .expect("a CPU tensor reads back")
-        .into_vec::<f32>()
-        .expect("the fused CPU operations are only called on f32 tensors")
-}
 
 /// Sizes of one normalisation: `samples x groups` runs of `channels / groups * positions`.
 #[derive(Clone, Copy, Debug)]
@@ -337,7 +330,7 @@ impl<B: Backend, C: CheckpointStrategy> GroupNormFused for Autodiff<B, C> {
 /// `norm.forward(x)` (`[N, C, ...] -> [N, C, ...]`), fused on flex and ndarray for affine f32
 /// inputs; burn's composition elsewhere.
 pub fn group_norm<const D: usize>(norm: &GroupNorm, x: Tensor<D>) -> Tensor<D> {
-    let fused = crate::conv2d::is_cpu(&x.device())
+    let fused = super::is_cpu(&x.device())
         && x.dtype() == DType::F32
         && D >= 2
         && x.dims()[1] == norm.num_channels
@@ -359,7 +352,7 @@ pub fn group_norm<const D: usize>(norm: &GroupNorm, x: Tensor<D>) -> Tensor<D> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::conv2d::tests::{max_rel, values};
+    use crate::kernels::testing::{max_rel, values};
     use burn::nn::GroupNormConfig;
     use burn::tensor::Device;
 

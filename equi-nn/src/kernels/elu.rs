@@ -16,8 +16,8 @@ use burn::backend::Dispatch;
 use burn::backend::{backend_extension, Autodiff, Backend, Flex, NdArray, TensorMetadata};
 use burn::tensor::{DType, Tensor, TensorData};
 
-use crate::elementwise::slope_op;
-use crate::group_norm::host;
+use super::host;
+use super::slope::slope_op;
 
 /// ELU as a backend operation (see the module docs).
 #[backend_extension(Flex, NdArray, Autodiff)]
@@ -63,7 +63,7 @@ impl<B: Backend, C: CheckpointStrategy> EluFused for Autodiff<B, C> {
 /// `elu(x, alpha)`, fused on flex and ndarray for f32, burn's composition elsewhere (see the
 /// module docs).
 pub fn elu<const D: usize>(x: Tensor<D>, alpha: f64) -> Tensor<D> {
-    if crate::conv2d::is_cpu(&x.device()) && x.dtype() == DType::F32 {
+    if super::is_cpu(&x.device()) && x.dtype() == DType::F32 {
         Tensor::from_dispatch(<Dispatch as EluFused>::elu_fused(x.into_dispatch(), alpha as f32))
     } else {
         burn::tensor::activation::elu(x, alpha)

@@ -193,7 +193,7 @@ fn gemm(a: &[f32], b: &[f32], m: usize, k: usize, n: usize) -> Vec<f32> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::conv2d::tests::{differing_bits, values};
+    use crate::kernels::testing::{differing_bits, values};
     use burn::tensor::{Device, Tensor};
 
     fn burns(x: &Tensor<4>, w: &Tensor<4>, b: Option<&Tensor<1>>, o: &ConvOptions<2>) -> Vec<f32> {

@@ -16,8 +16,8 @@ use burn::backend::tensor::FloatTensor;
 use burn::backend::Dispatch;
 use burn::backend::{backend_extension, Autodiff, Backend, Flex, NdArray, TensorMetadata};
 use burn::tensor::{DType, Tensor, TensorData};
-use equi_nn::elementwise::slope_op;
-use equi_nn::group_norm::host;
+use equi_nn::kernels::host;
+use equi_nn::kernels::slope_op;
 
 /// Above this input burn's softplus returns `x` itself (its default threshold).
 const THRESHOLD: f32 = 20.0;
@@ -73,7 +73,7 @@ impl<B: Backend, C: CheckpointStrategy> MishFused for Autodiff<B, C> {
 /// `mish(x)`, fused on flex and ndarray for f32, burn's composition elsewhere (see the module
 /// docs).
 pub fn mish<const D: usize>(x: Tensor<D>) -> Tensor<D> {
-    if equi_nn::conv2d::is_cpu(&x.device()) && x.dtype() == DType::F32 {
+    if equi_nn::kernels::is_cpu(&x.device()) && x.dtype() == DType::F32 {
         Tensor::from_dispatch(<Dispatch as MishFused>::mish_fused(x.into_dispatch()))
     } else {
         burn::tensor::activation::mish(x)

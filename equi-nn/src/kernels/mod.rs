@@ -1,0 +1,42 @@
+//! CPU fast paths: backend operations that compute what burn's own operations compute (each
+//! tested against burn's), with fewer passes, copies or threads left idle. The layers call them
+//! through the functions re-exported here and hold the math; these files hold the speed. On wgpu,
+//! and for dtypes other than f32, each falls back to burn's operation.
+//!
+//! - [`conv2d`](mod@conv2d): convolution with a backward of matrix products; [`tiled_conv`]: its
+//!   forward without im2col's full copy.
+//! - [`group_norm`](mod@group_norm): GroupNorm forward and backward in one pass each.
+//! - [`elu`](mod@elu): ELU as one pass, differentiated by [`slope_op`].
+
+use burn::backend::tensor::FloatTensor;
+use burn::backend::Backend;
+use burn::tensor::Device;
+
+pub mod conv2d;
+pub mod elu;
+pub mod group_norm;
+pub mod slope;
+pub mod tiled_conv;
+
+#[cfg(test)]
+pub(crate) mod testing;
+
+pub use conv2d::{conv2d, forward_conv2d};
+pub use elu::elu;
+pub use group_norm::group_norm;
+pub use slope::slope_op;
+
+/// Whether `device` is a CPU backend (flex or ndarray, with or without autodiff), where host
+/// products and this module's backward apply.
+pub fn is_cpu(device: &Device) -> bool {
+    *device == Device::flex() || *device == Device::ndarray()
+}
+
+/// An f32 CPU tensor's values on the host (for the CPU backend extensions: this one and
+/// `diffusion`'s fused Mish).
+pub fn host<B: Backend>(t: FloatTensor<B>) -> Vec<f32> {
+    burn::tensor::read_sync(B::float_into_data(t))
+        .expect("a CPU tensor reads back")
+        .into_vec::<f32>()
+        .expect("the fused CPU operations are only called on f32 tensors")
+}

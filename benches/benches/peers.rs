@@ -1,0 +1,239 @@
+//! equi against the PyTorch stack, side by side: each workload timed in PyTorch (2 threads)
+//! and in equi (flex) in the same run, printed as a Markdown table of medians and ratios.
+//!
+//! ```text
+//! EQUI_PEER_PYTHON=/path/to/venv/bin/python EQUI_PEER_SCRIPTS=/path/to/peers \
+//!   cargo bench --bench peers
+//! ```
+//!
+//! `EQUI_PEER_SCRIPTS` holds `equi_encoder.py` (e2cnn's C8 encoder and torchvision's ResNet-18
+//! trunk over 8 rotations) and `policy_chunk.py` (the paper-size chunk: the C8 encoder on two
+//! 76x76 steps + Diffusion Policy's ConditionalUnet1D [512, 1024, 2048], diffusers' schedulers);
+//! both print one JSON object. The U-Net peer is the re-typed module of
+//! `diffusion/tests/reference/conditional_unet1d.py`, checked against the original by the U-Net
+//! parity test. Each side takes the median of the same number of repetitions after the same
+//! warm-up; the peer runs first, then equi, workload group by group, minutes apart at most.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Instant;
+
+use burn::tensor::{Device, Distribution, Tensor};
+use diffusion::policy::ObservationBatch;
+use equi_nn::encoder::{EquiResNetEncoderConfig, ImageEncoder, PretrainedFaEncoderConfig};
+use mimicgen_policy::config::{Preset, RunConfig, SamplerKind};
+use mimicgen_policy::dataset::sampler::proprio_dim;
+use mimicgen_policy::policy::untrained;
+
+/// Median wall time in milliseconds of `reps` calls after `warm` unmeasured ones.
+fn median_ms(warm: usize, reps: usize, mut f: impl FnMut()) -> f64 {
+    for _ in 0..warm {
+        f();
+    }
+    let mut ts: Vec<f64> = (0..reps)
+        .map(|_| {
+            let t = Instant::now();
+            f();
+            t.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    ts.sort_by(f64::total_cmp);
+    ts[ts.len() / 2]
+}
+
+/// One row: the workload, PyTorch's and equi's median milliseconds.
+struct Row {
+    workload: String,
+    peer_ms: f64,
+    equi_ms: f64,
+}
+
+fn peer(python: &Path, script: &Path, args: &[&str], unet_py: &Path) -> serde_json::Value {
+    eprintln!("peer: {} {}", script.display(), args.join(" "));
+    let out = Command::new(python)
+        .arg(script)
+        .args(args)
+        .env("UNET_PY", unet_py)
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run {}: {e}", python.display()));
+    if !out.status.success() {
+        panic!(
+            "{} {} failed ({}):\n{}",
+            python.display(),
+            script.display(),
+            out.status,
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    let text = String::from_utf8_lossy(&out.stdout);
+    let line = text.lines().rev().find(|l| l.starts_with('{')).unwrap_or_else(|| {
+        panic!("{} printed no JSON line:\n{text}", script.display());
+    });
+    serde_json::from_str(line)
+        .unwrap_or_else(|e| panic!("{}: bad JSON {line:?}: {e}", script.display()))
+}
+
+fn field(v: &serde_json::Value, key: &str) -> f64 {
+    v[key].as_f64().unwrap_or_else(|| panic!("the peer's JSON has no number '{key}': {v}"))
+}
+
+fn encoder_rows(python: &Path, scripts: &Path, unet_py: &Path, rows: &mut Vec<Row>) {
+    let p = peer(python, &scripts.join("equi_encoder.py"), &[], unet_py);
+    let dev = Device::flex();
+    dev.seed(0);
+
+    let t = Instant::now();
+    let enc = EquiResNetEncoderConfig::new().init(&dev).unwrap();
+    let build_ms = t.elapsed().as_secs_f64() * 1e3;
+    rows.push(Row {
+        workload: "C8 encoder: build (bases + init)".into(),
+        peer_ms: field(&p, "equi_enc_build_s") * 1e3,
+        equi_ms: build_ms,
+    });
+    let one = Tensor::<4>::random([1, 3, 76, 76], Distribution::Default, &dev);
+    let modules = median_ms(2, 10, || {
+        enc.encode(one.clone()).unwrap().into_data();
+    });
+    let exported = enc.export();
+    let plain = median_ms(2, 10, || {
+        exported.forward(one.clone()).into_data();
+    });
+    let peer_inf = field(&p, "equi_enc_infer_b1_ms");
+    rows.push(Row {
+        workload: "C8 encoder: inference, batch 1, equivariant modules".into(),
+        peer_ms: peer_inf,
+        equi_ms: modules,
+    });
+    rows.push(Row {
+        workload: "C8 encoder: inference, batch 1, equi exported (peer: modules)".into(),
+        peer_ms: peer_inf,
+        equi_ms: plain,
+    });
+
+    let ad = dev.clone().autodiff();
+    let train = EquiResNetEncoderConfig::new().init(&ad).unwrap();
+    let batch = Tensor::<4>::random([64, 3, 76, 76], Distribution::Default, &ad);
+    let step = median_ms(1, 3, || {
+        let y = train.encode(batch.clone()).unwrap();
+        std::hint::black_box(y.powf_scalar(2.0).mean().backward());
+    });
+    rows.push(Row {
+        workload: "C8 encoder: training step, batch 64".into(),
+        peer_ms: field(&p, "equi_enc_train_step_ms"),
+        equi_ms: step,
+    });
+
+    // The peer times the trunk alone on the 8 rotated images; equi's figure also holds the
+    // rotations, the attention pool and the average over the group.
+    let fa = PretrainedFaEncoderConfig::new().with_input_size(76).with_crop_size(76);
+    let fa_enc = fa.init(&dev).unwrap();
+    let obs = Tensor::<4>::random([1, 3, 76, 76], Distribution::Default, &dev);
+    let fa_inf = median_ms(2, 10, || {
+        fa_enc.encode(obs.clone()).unwrap().into_data();
+    });
+    rows.push(Row {
+        workload: "FA8 ResNet-18: inference, one observation (8 images)".into(),
+        peer_ms: field(&p, "resnet18_fa8_infer_b1_ms"),
+        equi_ms: fa_inf,
+    });
+    let fa_train = fa.init(&ad).unwrap();
+    let fa_batch = Tensor::<4>::random([64, 3, 76, 76], Distribution::Default, &ad);
+    let fa_step = median_ms(1, 2, || {
+        let y = fa_train.encode(fa_batch.clone()).unwrap();
+        std::hint::black_box(y.powf_scalar(2.0).mean().backward());
+    });
+    rows.push(Row {
+        workload: "FA8 ResNet-18: training step, batch 64 (512 images)".into(),
+        peer_ms: field(&p, "resnet18_fa8_train_step_ms"),
+        equi_ms: fa_step,
+    });
+}
+
+fn chunk_rows(python: &Path, scripts: &Path, unet_py: &Path, rows: &mut Vec<Row>) {
+    let p = peer(python, &scripts.join("policy_chunk.py"), &["batch"], unet_py);
+    let dev = Device::flex();
+    dev.seed(0);
+    let chunk = |sampler: SamplerKind, batch: usize, warm: usize, reps: usize| {
+        let mut config = RunConfig::preset(Preset::Paper);
+        config.sampler = sampler;
+        config.ddim_steps = 16;
+        let policy = untrained(&config, &dev).unwrap();
+        let s = config.crop;
+        let proprio = proprio_dim(config.proprio.representation());
+        let obs = ObservationBatch {
+            images: Tensor::random([batch, 2, 3, s, s], Distribution::Uniform(-1.0, 1.0), &dev),
+            proprio: Tensor::random([batch, 2, proprio], Distribution::Uniform(-1.0, 1.0), &dev),
+        };
+        // Batches are cut into one part per core, as evaluation and `serve` sample them.
+        let parts = if batch > 1 { 2 } else { 1 };
+        median_ms(warm, reps, || {
+            policy.sample_horizon_in_parts(&obs, parts).unwrap().into_data();
+        })
+    };
+    rows.push(Row {
+        workload: "paper-size chunk, DDIM-16, batch 1".into(),
+        peer_ms: field(&p, "ddim16_b1_s") * 1e3,
+        equi_ms: chunk(SamplerKind::Ddim, 1, 1, 3),
+    });
+    rows.push(Row {
+        workload: "paper-size chunk, DDPM-100, batch 1".into(),
+        peer_ms: field(&p, "ddpm100_b1_s") * 1e3,
+        equi_ms: chunk(SamplerKind::Ddpm, 1, 1, 1),
+    });
+    rows.push(Row {
+        workload: "paper-size chunk, DDIM-16, batch 50".into(),
+        peer_ms: field(&p, "ddim16_b50_s") * 1e3,
+        equi_ms: chunk(SamplerKind::Ddim, 50, 1, 1),
+    });
+}
+
+fn cpu_model() -> String {
+    std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split(':').nth(1))
+                .map(|m| m.trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown CPU".into())
+}
+
+fn main() {
+    // cargo passes `--bench`; a filter argument picks one group (encoder or chunk).
+    let filter = std::env::args().skip(1).find(|a| !a.starts_with('-'));
+    let (Some(python), Some(scripts)) =
+        (std::env::var_os("EQUI_PEER_PYTHON"), std::env::var_os("EQUI_PEER_SCRIPTS"))
+    else {
+        eprintln!(
+            "the peers bench needs EQUI_PEER_PYTHON (a Python with torch, torchvision, e2cnn and \
+             diffusers) and EQUI_PEER_SCRIPTS (the folder holding equi_encoder.py and \
+             policy_chunk.py)"
+        );
+        std::process::exit(2);
+    };
+    let (python, scripts) = (PathBuf::from(python), PathBuf::from(scripts));
+    let unet_py = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../diffusion/tests/reference/conditional_unet1d.py");
+    let wants = |g: &str| filter.as_deref().is_none_or(|f| g.contains(f));
+    let mut rows = Vec::new();
+    if wants("encoder") {
+        encoder_rows(&python, &scripts, &unet_py, &mut rows);
+    }
+    if wants("chunk") {
+        chunk_rows(&python, &scripts, &unet_py, &mut rows);
+    }
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    println!("\n{} ({threads} threads); PyTorch with 2 threads, equi on flex\n", cpu_model());
+    println!("| workload | PyTorch (ms) | equi (ms) | PyTorch / equi |");
+    println!("|---|---:|---:|---:|");
+    for r in &rows {
+        println!(
+            "| {} | {:.1} | {:.1} | {:.2}x |",
+            r.workload,
+            r.peer_ms,
+            r.equi_ms,
+            r.peer_ms / r.equi_ms
+        );
+    }
+}

@@ -260,6 +260,11 @@ pub struct RunConfig {
     pub warmup_steps: usize,
     /// Evaluate (closed loop) every this many steps as well as at the end (0: only the end).
     pub eval_every: usize,
+    /// Early stopping: training ends after this many evaluations in a row without a success
+    /// rate above the best before them (0: train for `steps`). `steps` stays the length of the
+    /// learning-rate schedule.
+    #[serde(default)]
+    pub patience: usize,
     /// Evaluation episodes.
     pub eval_episodes: usize,
     /// What the denoiser predicts.
@@ -344,6 +349,7 @@ impl RunConfig {
                 lr: 1e-3,
                 warmup_steps: 100,
                 eval_every: 1000,
+                patience: 0,
                 eval_episodes: 50,
                 prediction: PredictionKind::Sample,
                 sampler: SamplerKind::Ddim,

@@ -35,6 +35,7 @@ pub mod render;
 pub mod report;
 pub mod serve;
 pub mod sim;
+pub mod sweep;
 pub mod train;
 
 pub use error::{Error, Result};

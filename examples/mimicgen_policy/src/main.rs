@@ -107,8 +107,9 @@ enum Command {
     Sweep {
         #[command(flatten)]
         opts: Options,
-        /// Methods as ACTIONS:ENCODER[:OBSERVATION], e.g. rel:equi abs:cnn rel:cnn (abs methods
-        /// take world-frame proprioception, as Diffusion Policy does).
+        /// Methods as ACTIONS:ENCODER[-cN][:OBSERVATION], e.g. rel:equi rel:equi-c4 abs:cnn
+        /// rel:pretrain-fa (abs methods take world-frame proprioception, as Diffusion Policy
+        /// does).
         #[arg(long, num_args = 1.., default_values_t = ["rel:equi".to_string(), "abs:cnn".to_string(), "rel:cnn".to_string()])]
         methods: Vec<String>,
         /// Seeds per method.
@@ -216,6 +217,10 @@ struct Options {
     /// Evaluate every this many steps (0: only at the end).
     #[arg(long)]
     eval_every: Option<usize>,
+    /// Stop training after this many evaluations in a row without a new best success rate
+    /// (0: train for --steps, which stays the learning-rate schedule's length).
+    #[arg(long)]
+    patience: Option<usize>,
     /// U-Net widths, e.g. 64,128,256.
     #[arg(long, value_delimiter = ',')]
     down_dims: Option<Vec<usize>>,
@@ -283,6 +288,7 @@ impl Options {
             noise_samples,
             eval_episodes,
             eval_every,
+            patience,
             down_dims,
             equi_fields,
             equi_keypoints,
@@ -499,7 +505,7 @@ fn main_result(cli: Cli) -> Result<()> {
         Command::Experts { episodes } => experts(episodes),
         Command::Sweep { opts, methods, seeds, out } => {
             let base = opts.config()?;
-            mimicgen_policy::pipeline::sweep(&base, &methods, seeds, &out)?;
+            mimicgen_policy::sweep::sweep(&base, &methods, seeds, &out)?;
         }
     }
     Ok(())
@@ -651,7 +657,7 @@ mod tests {
         let e = config(&["--actions", "abs", "--proprio", "gripper-relative"]).unwrap_err();
         assert!(e.to_string().contains("--proprio world"), "{e}");
         let base = RunConfig::preset(Preset::Cpu);
-        let proprio = |m| pipeline::method_config(&base, m).unwrap().proprio;
+        let proprio = |m| mimicgen_policy::sweep::method_config(&base, m).unwrap().proprio;
         assert_eq!(proprio("abs:cnn"), ProprioKind::World);
         assert_eq!(proprio("rel:cnn"), ProprioKind::GripperRelative);
     }

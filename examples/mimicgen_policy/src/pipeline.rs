@@ -159,6 +159,17 @@ fn read_evals(dir: &Path) -> Vec<EvalPoint> {
         .unwrap_or_default()
 }
 
+/// Whether the last `patience` evaluations (success counts in step order) all failed to beat
+/// the best before them; never with `patience` 0.
+pub fn stalled(successes: &[usize], patience: usize) -> bool {
+    if patience == 0 || successes.len() <= patience {
+        return false;
+    }
+    let (before, last) = successes.split_at(successes.len() - patience);
+    let best = before.iter().max().copied().unwrap_or(0);
+    last.iter().all(|&s| s <= best)
+}
+
 /// Refuses a folder that already holds a run of another configuration, then writes
 /// `config.json` into it.
 pub fn claim_dir(dir: &Path, config: &RunConfig) -> Result<()> {
@@ -169,7 +180,7 @@ pub fn claim_dir(dir: &Path, config: &RunConfig) -> Result<()> {
 
 /// Refuses a run folder whose `config.json` is another configuration, naming the first field
 /// that differs; a folder without one passes.
-fn check_dir(dir: &Path, config: &RunConfig) -> Result<()> {
+pub fn check_dir(dir: &Path, config: &RunConfig) -> Result<()> {
     let path = dir.join("config.json");
     if !path.is_file() {
         return Ok(());
@@ -243,7 +254,7 @@ pub fn run(
         (false, true) => ("train", train_set.clone()),
     };
     let episodes = config.eval_episodes;
-    let trained: Trained = train(config, train_set, dir, progress, |step, policy, _| {
+    let on_eval = |step, policy: &Policy, _: &Path| {
         if !builtin || step == config.steps {
             return Ok(());
         }
@@ -252,21 +263,29 @@ pub fn run(
             dir,
             &EvalPoint { step, successes: r.success_count(), grasped: r.grasp_count(), episodes },
         )
-    })?;
+    };
+    let stop = || {
+        let successes: Vec<usize> = read_evals(dir).iter().map(|e| e.successes).collect();
+        builtin && stalled(&successes, config.patience)
+    };
+    let trained: Trained = train(config, train_set, dir, progress, on_eval, stop)?;
     let start = Instant::now();
     let rollouts = if builtin {
         let b = bar(progress, 0, "evaluate");
         let r = evaluate(&trained.policy, config, episodes, true, &b, &device)?;
         b.finish();
-        append_eval(
-            dir,
-            &EvalPoint {
-                step: config.steps,
-                successes: r.success_count(),
-                grasped: r.grasp_count(),
-                episodes,
-            },
-        )?;
+        // After an early stop the last point is this policy's, evaluated on the same episodes.
+        if read_evals(dir).last().is_none_or(|e| e.step != trained.steps) {
+            append_eval(
+                dir,
+                &EvalPoint {
+                    step: trained.steps,
+                    successes: r.success_count(),
+                    grasped: r.grasp_count(),
+                    episodes,
+                },
+            )?;
+        }
         r
     } else {
         Rollouts::default()
@@ -325,7 +344,7 @@ fn summarise(
         mean_success_length: (!ok.is_empty())
             .then(|| ok.iter().sum::<usize>() as f64 / ok.len() as f64),
         evaluations: read_evals(dir),
-        train_steps: config.steps,
+        train_steps: trained.steps,
         final_loss,
         generate_seconds,
         train_seconds: trained.seconds,
@@ -448,120 +467,16 @@ pub fn resolve_checkpoint(path: &Path) -> Result<PathBuf> {
     Ok(path.join(name.trim()))
 }
 
-/// Parses a sweep method `ACTIONS:ENCODER[:OBSERVATION]` into `base` with those choices (`abs`
-/// with world-frame proprioception, see [`RunConfig::set_actions`]).
-pub fn method_config(base: &RunConfig, method: &str) -> Result<RunConfig> {
-    use clap::ValueEnum;
-    let parts: Vec<&str> = method.split(':').collect();
-    let bad = |what: &str, v: &str| {
-        Error::Invalid(format!("sweep method '{method}': unknown {what} '{v}'"))
-    };
-    if !(2..=3).contains(&parts.len()) {
-        return Err(Error::Invalid(format!(
-            "sweep method '{method}': expected ACTIONS:ENCODER[:OBSERVATION]"
-        )));
-    }
-    let mut c = base.clone();
-    c.set_actions(
-        crate::config::ActionKind::from_str(parts[0], true)
-            .map_err(|_| bad("action representation", parts[0]))?,
-    );
-    c.encoder = crate::config::EncoderKind::from_str(parts[1], true)
-        .map_err(|_| bad("encoder", parts[1]))?;
-    if let Some(o) = parts.get(2) {
-        c.observation =
-            crate::config::ObservationKind::from_str(o, true).map_err(|_| bad("observation", o))?;
-    }
-    c.validate()?;
-    Ok(c)
-}
+#[cfg(test)]
+mod tests {
+    use super::stalled;
 
-/// Runs every method over `seeds` seeds into `out/<method>/seed-<k>`, skipping cells whose
-/// `summary.json` exists (the sweep resumes; a cell of another configuration is refused by
-/// name), and rewrites `table.md` and `success.png` after
-/// each cell: mean success and standard error per method.
-pub fn sweep(base: &RunConfig, methods: &[String], seeds: u64, out: &Path) -> Result<()> {
-    let configs: Vec<RunConfig> =
-        methods.iter().map(|m| method_config(base, m)).collect::<Result<_>>()?;
-    std::fs::create_dir_all(out).map_err(|source| Error::Io { path: out.into(), source })?;
-    for seed in 0..seeds {
-        for c in &configs {
-            let mut c = c.clone();
-            c.seed = base.seed + seed;
-            let dir = out.join(c.method()).join(format!("seed-{}", c.seed));
-            // A finished cell counts only if it ran this configuration.
-            check_dir(&dir, &c)?;
-            if !dir.join("summary.json").is_file() {
-                eprintln!("sweep: {} seed {}", c.method(), c.seed);
-                run(&c, None, &dir, true)?;
-            }
-            write_sweep_table(base, &configs, seeds, out)?;
-        }
+    #[test]
+    fn training_stalls_after_patience_evaluations_without_a_new_best() {
+        assert!(!stalled(&[10, 20, 20, 20], 0), "patience 0 never stops");
+        assert!(stalled(&[10, 20, 20, 19], 2), "two evaluations at or under the best 20");
+        assert!(!stalled(&[10, 20, 19, 21], 2), "21 beats the best before it");
+        assert!(!stalled(&[10, 20, 20], 2), "the first evaluation has nothing to beat");
+        assert!(stalled(&[30, 10, 5], 2));
     }
-    Ok(())
-}
-
-fn write_sweep_table(
-    base: &RunConfig,
-    configs: &[RunConfig],
-    seeds: u64,
-    out: &Path,
-) -> Result<()> {
-    let mut md = format!(
-        "# Sweep: {} ({} demos, {} steps, {} episodes per evaluation)\n\n| method | seeds done | success (mean +- s.e.) | per seed | grasped a cube (mean) |\n|---|---|---|---|---|\n",
-        base.task, base.demos, base.steps, base.eval_episodes
-    );
-    let mut bars = vec![];
-    for c in configs {
-        let (rates, grasps): (Vec<f64>, Vec<f64>) = (0..seeds)
-            .filter_map(|s| {
-                let p = out
-                    .join(c.method())
-                    .join(format!("seed-{}", base.seed + s))
-                    .join("summary.json");
-                let v: serde_json::Value =
-                    serde_json::from_str(&std::fs::read_to_string(p).ok()?).ok()?;
-                let episodes = v["episodes"].as_f64()?.max(1.0);
-                let grasped = v["grasped"].as_f64().unwrap_or(0.0);
-                v["success_rate"].as_f64().map(|r| (100.0 * r, 100.0 * grasped / episodes))
-            })
-            .unzip();
-        let n = rates.len() as f64;
-        let mean = rates.iter().sum::<f64>() / n.max(1.0);
-        let se = if rates.len() > 1 {
-            (rates.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt() / n.sqrt()
-        } else {
-            0.0
-        };
-        let per: Vec<String> = rates.iter().map(|r| format!("{r:.0}")).collect();
-        let cell =
-            if rates.is_empty() { "not run yet".into() } else { format!("{mean:.1} +- {se:.1}") };
-        let grasp = match grasps.len() {
-            0 => String::new(),
-            n => format!("{:.0}%", grasps.iter().sum::<f64>() / n as f64),
-        };
-        md.push_str(&format!(
-            "| {} | {}/{seeds} | {cell} | {} | {grasp} |\n",
-            c.method(),
-            rates.len(),
-            per.join(", ")
-        ));
-        if !rates.is_empty() {
-            bars.push(crate::report::plot::Bar {
-                label: c.method().replace("-in-hand", ""),
-                value: mean,
-                error: se,
-            });
-        }
-    }
-    write_atomic(&out.join("table.md"), md.as_bytes())?;
-    if !bars.is_empty() {
-        crate::report::plot::bar_chart(
-            &out.join("success.png"),
-            &format!("{} success (mean +- s.e.)", base.task),
-            "success (%)",
-            &bars,
-        )?;
-    }
-    Ok(())
 }

@@ -53,19 +53,23 @@ pub struct Trained {
     pub policy: Policy,
     /// Seconds spent optimising (evaluations excluded).
     pub seconds: f64,
+    /// Optimisation steps done (fewer than the configured steps after an early stop).
+    pub steps: usize,
     /// The last checkpoint.
     pub checkpoint: PathBuf,
 }
 
 /// Trains on `trajectories` in `dir` (metrics.jsonl, `step-N/` checkpoints), resuming from
 /// `dir`'s latest checkpoint when there is one; `on_eval(step, ema_policy, checkpoint)` runs at
-/// each of [`eval_steps`] not yet reached.
+/// each of [`eval_steps`] not yet reached; training ends early where `stop()` says so before a
+/// segment (it is asked after a resume too, so an early stop survives an interruption).
 pub fn train(
     config: &RunConfig,
     trajectories: Vec<Trajectory>,
     dir: &Path,
     progress: bool,
     mut on_eval: impl FnMut(usize, &Policy, &Path) -> Result<()>,
+    stop: impl Fn() -> bool,
 ) -> Result<Trained> {
     let device: Device = config.device.device();
     device.seed(config.seed);
@@ -92,6 +96,9 @@ pub fn train(
         if trainer.step >= step {
             continue;
         }
+        if stop() {
+            break;
+        }
         let start = Instant::now();
         trainer.train(&mut batches, step)?;
         seconds += start.elapsed().as_secs_f64();
@@ -99,7 +106,7 @@ pub fn train(
         config.save(&checkpoint.join("config.json"))?;
         on_eval(step, &trainer.ema.model, &checkpoint)?;
     }
-    Ok(Trained { policy: trainer.ema.model, seconds, checkpoint })
+    Ok(Trained { steps: trainer.step, policy: trainer.ema.model, seconds, checkpoint })
 }
 
 /// Loads the EMA policy of a checkpoint directory (`step-N/` with `config.json` and

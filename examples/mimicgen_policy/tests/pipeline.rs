@@ -255,6 +255,55 @@ fn a_dataset_file_trains_with_offline_metrics_and_generate_never_overwrites() {
 }
 
 #[test]
+fn patience_stops_a_run_whose_success_stops_rising_and_the_stop_survives_a_rerun() {
+    let dir = tmp("patience");
+    let out = dir.to_str().unwrap();
+    // 2 demos and at most 2 steps between evaluations: lift succeeds in none of the episodes,
+    // so the evaluation at step 4 does not beat step 2's and patience 1 stops there.
+    let args = [
+        "run",
+        "--quiet",
+        "--out",
+        out,
+        "--task",
+        "lift",
+        "--demos",
+        "2",
+        "--steps",
+        "8",
+        "--eval-every",
+        "2",
+        "--eval-episodes",
+        "1",
+        "--batch-size",
+        "2",
+        "--patience",
+        "1",
+    ];
+    let steps_and_evals = || {
+        let text = std::fs::read_to_string(dir.join("summary.json")).unwrap();
+        let summary: serde_json::Value = serde_json::from_str(&text).unwrap();
+        let evals: Vec<u64> = summary["evaluations"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|e| e["step"].as_u64().unwrap())
+            .collect();
+        (summary["train_steps"].as_u64().unwrap(), evals, summary["successes"].as_u64().unwrap())
+    };
+    let o = bin(&args);
+    assert!(o.status.success(), "run failed: {}", stderr(&o));
+    assert_eq!(steps_and_evals(), (4, vec![2, 4], 0));
+    let metrics = std::fs::read_to_string(dir.join("metrics.jsonl")).unwrap();
+    assert_eq!(metrics.lines().count(), 4, "no step after the stop");
+    // Run again in the same folder: it resumes at step 4, already stalled, and trains no more.
+    let o = bin(&args);
+    assert!(o.status.success(), "rerun failed: {}", stderr(&o));
+    assert_eq!(steps_and_evals(), (4, vec![2, 4], 0));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn a_sweep_writes_its_table_and_chart_and_resumes_without_rerunning() {
     let dir = tmp("sweep");
     let out = dir.to_str().unwrap();

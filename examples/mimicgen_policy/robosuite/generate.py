@@ -1,15 +1,20 @@
 """Scripted-expert demonstrations of robosuite Stack or Lift in robomimic's HDF5 layout.
 
-    python generate.py --task stack --demos 100 --image-size 40 --output stack.hdf5
+    python generate.py --task stack --demos 100 --image-size 40 --output stack.hdf5 [--workers 2]
 
 Actions are absolute world-frame [pos, axis-angle, gripper] (robomimic "_abs" layout);
 observations hold both cameras, the gripper pose (robot0_eef_quat xyzw) and finger positions;
 `mask/train` and `mask/valid` split the demos 90/10. Only successful episodes are kept; the
 expert's success rate over the seeds it tried goes into `data.attrs["expert"]` and onto stdout.
+With `--workers N` the seeds run in N processes, each with its own environment, and the file keeps
+the first successful seeds from `--seed` on, in seed order. robosuite carries some state across
+the soft resets of one environment, so a seed's episode can differ slightly (a step or a
+millimetre) between runs with different worker counts.
 """
 
 import argparse
 import json
+import multiprocessing as mp
 import os
 import sys
 import time
@@ -42,6 +47,45 @@ def episode(env, task, seed, max_steps):
     return False, steps, actions, states, rewards
 
 
+_worker = {}
+
+
+def _init_worker(task, image_size, fovy, max_steps):
+    _worker.update(env=common.make_env(task, image_size, fovy), task=task, max_steps=max_steps)
+
+
+def _run_seed(seed):
+    return (seed,) + episode(_worker["env"], _worker["task"], seed, _worker["max_steps"])
+
+
+def _env_args(_):
+    return common.env_args_json(_worker["env"])
+
+
+def episodes(a):
+    """(env_args JSON, an iterator of (seed, success, steps, actions, states, rewards)) over
+    the seeds from `a.seed` on, in seed order, run by `a.workers` processes."""
+    init = (a.task, a.image_size, a.fovy, a.max_steps)
+    if a.workers <= 1:
+        _init_worker(*init)
+        seeds = iter(range(a.seed, 2**31))
+        return _env_args(None), (_run_seed(s) for s in seeds)
+    pool = mp.get_context("spawn").Pool(a.workers, _init_worker, init)
+    env_args = pool.map(_env_args, [None])[0]
+
+    def rounds():
+        first = a.seed
+        try:
+            while True:  # rounds of 2 seeds per worker, answered in seed order
+                n = 2 * a.workers
+                yield from pool.imap(_run_seed, range(first, first + n))
+                first += n
+        finally:
+            pool.terminate()
+
+    return env_args, rounds()
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", default="stack", choices=sorted(common.TASKS))
@@ -50,20 +94,21 @@ def main():
     p.add_argument("--fovy", type=float, default=common.DEFAULT_FOVY, help="eye-in-hand field of view (degrees)")
     p.add_argument("--seed", type=int, default=0, help="first episode seed")
     p.add_argument("--max-steps", type=int, default=300)
+    p.add_argument("--workers", type=int, default=1, help="processes, each with its own environment")
     p.add_argument("--output", required=True)
     a = p.parse_args()
     if os.path.exists(a.output):
         raise SystemExit(f"{a.output} exists; nothing was overwritten")
-    env = common.make_env(a.task, a.image_size, a.fovy)
     start = time.time()
+    env_args, runs = episodes(a)
     tmp = a.output + ".partial"
     tried, kept, total = 0, 0, 0
     with h5py.File(tmp, "w") as f:
         data = f.create_group("data")
-        while kept < a.demos:
-            seed = a.seed + tried
+        for seed, ok, steps, actions, states, rewards in runs:
+            if kept == a.demos:
+                break
             tried += 1
-            ok, steps, actions, states, rewards = episode(env, a.task, seed, a.max_steps)
             if not ok:
                 print(f"seed {seed}: the expert failed ({len(steps)} steps); not kept", flush=True)
                 continue
@@ -88,7 +133,8 @@ def main():
             rate = (time.time() - start) / total
             print(f"demo {kept}/{a.demos} (seed {seed}): {len(steps)} steps, {rate:.3f} s per step", flush=True)
         data.attrs["total"] = total
-        data.attrs["env_args"] = common.env_args_json(env)
+        runs.close()
+        data.attrs["env_args"] = env_args
         expert = {"tried": tried, "succeeded": kept, "success_rate": kept / tried, "seconds": time.time() - start}
         data.attrs["expert"] = json.dumps(expert)
         names = [f"demo_{i}" for i in range(kept)]

@@ -112,15 +112,10 @@ fn encoder_rows(python: &Path, scripts: &Path, unet_py: &Path, rows: &mut Vec<Ro
 
     let ad = dev.clone().autodiff();
     let train = EquiResNetEncoderConfig::new().init(&ad).unwrap();
-    let batch = Tensor::<4>::random([64, 3, 76, 76], Distribution::Default, &ad);
-    let step = median_ms(1, 3, || {
-        let y = train.encode(batch.clone()).unwrap();
-        std::hint::black_box(y.powf_scalar(2.0).mean().backward());
-    });
     rows.push(Row {
         workload: "C8 encoder: training step, batch 64".into(),
         peer_ms: field(&p, "equi_enc_train_step_ms"),
-        equi_ms: step,
+        equi_ms: train_step_ms(&train, &ad, 3),
     });
 
     // The peer times the trunk alone on the 8 rotated images; equi's figure also holds the
@@ -136,17 +131,21 @@ fn encoder_rows(python: &Path, scripts: &Path, unet_py: &Path, rows: &mut Vec<Ro
         peer_ms: field(&p, "resnet18_fa8_infer_b1_ms"),
         equi_ms: fa_inf,
     });
-    let fa_train = fa.init(&ad).unwrap();
-    let fa_batch = Tensor::<4>::random([64, 3, 76, 76], Distribution::Default, &ad);
-    let fa_step = median_ms(1, 2, || {
-        let y = fa_train.encode(fa_batch.clone()).unwrap();
-        std::hint::black_box(y.powf_scalar(2.0).mean().backward());
-    });
     rows.push(Row {
         workload: "FA8 ResNet-18: training step, batch 64 (512 images)".into(),
         peer_ms: field(&p, "resnet18_fa8_train_step_ms"),
-        equi_ms: fa_step,
+        equi_ms: train_step_ms(&fa.init(&ad).unwrap(), &ad, 2),
     });
+}
+
+/// Median milliseconds of a forward + backward of `encoder` on a batch of 64 76x76 images, the
+/// loss the peer's (the mean square of the features).
+fn train_step_ms(encoder: &impl ImageEncoder, ad: &Device, reps: usize) -> f64 {
+    let batch = Tensor::<4>::random([64, 3, 76, 76], Distribution::Default, ad);
+    median_ms(1, reps, || {
+        let y = encoder.encode(batch.clone()).unwrap();
+        std::hint::black_box(y.powf_scalar(2.0).mean().backward());
+    })
 }
 
 fn chunk_rows(python: &Path, scripts: &Path, unet_py: &Path, rows: &mut Vec<Row>) {

@@ -20,6 +20,7 @@ use std::time::Instant;
 
 use burn::tensor::{Device, Distribution, Tensor};
 use diffusion::policy::ObservationBatch;
+use diffusion::unet::UnetConvs;
 use equi_nn::encoder::{EquiResNetEncoderConfig, ImageEncoder, PretrainedFaEncoderConfig};
 use mimicgen_policy::config::{Preset, RunConfig, SamplerKind};
 use mimicgen_policy::dataset::sampler::proprio_dim;
@@ -152,7 +153,9 @@ fn chunk_rows(python: &Path, scripts: &Path, unet_py: &Path, rows: &mut Vec<Row>
     let p = peer(python, &scripts.join("policy_chunk.py"), &["batch"], unet_py);
     let dev = Device::flex();
     dev.seed(0);
-    let chunk = |sampler: SamplerKind, batch: usize, warm: usize, reps: usize| {
+    // `served`: the U-Net's weights laid out once for every chunk, as `serve` does; otherwise
+    // once per chunk, as a lone `sample_horizon` call does.
+    let chunk = |sampler: SamplerKind, batch: usize, served: bool, warm: usize, reps: usize| {
         let mut config = RunConfig::preset(Preset::Paper);
         config.sampler = sampler;
         config.ddim_steps = 16;
@@ -165,24 +168,39 @@ fn chunk_rows(python: &Path, scripts: &Path, unet_py: &Path, rows: &mut Vec<Row>
         };
         // Batches are cut into one part per core, as evaluation and `serve` sample them.
         let parts = if batch > 1 { 2 } else { 1 };
+        if !served {
+            return median_ms(warm, reps, || {
+                policy.sample_horizon_in_parts(&obs, parts).unwrap().into_data();
+            });
+        }
+        let convs = UnetConvs::of(&policy.unet).unwrap();
+        let shape = [batch, config.horizon, 10];
+        let draw = || Tensor::<3>::random(shape, Distribution::Normal(0.0, 1.0), &dev);
+        let noise: Vec<Tensor<3>> = (0..policy.noised_steps()).map(|_| draw()).collect();
         median_ms(warm, reps, || {
-            policy.sample_horizon_in_parts(&obs, parts).unwrap().into_data();
+            let x = draw();
+            policy.sample_horizon_with(&convs, &obs, x, &noise, parts).unwrap().into_data();
         })
     };
     rows.push(Row {
         workload: "paper-size chunk, DDIM-16, batch 1".into(),
         peer_ms: field(&p, "ddim16_b1_s") * 1e3,
-        equi_ms: chunk(SamplerKind::Ddim, 1, 1, 3),
+        equi_ms: chunk(SamplerKind::Ddim, 1, false, 1, 3),
+    });
+    rows.push(Row {
+        workload: "paper-size chunk, DDIM-16, batch 1, weights laid out once (as served)".into(),
+        peer_ms: field(&p, "ddim16_b1_s") * 1e3,
+        equi_ms: chunk(SamplerKind::Ddim, 1, true, 1, 3),
     });
     rows.push(Row {
         workload: "paper-size chunk, DDPM-100, batch 1".into(),
         peer_ms: field(&p, "ddpm100_b1_s") * 1e3,
-        equi_ms: chunk(SamplerKind::Ddpm, 1, 1, 1),
+        equi_ms: chunk(SamplerKind::Ddpm, 1, false, 1, 1),
     });
     rows.push(Row {
         workload: "paper-size chunk, DDIM-16, batch 50".into(),
         peer_ms: field(&p, "ddim16_b50_s") * 1e3,
-        equi_ms: chunk(SamplerKind::Ddim, 50, 1, 1),
+        equi_ms: chunk(SamplerKind::Ddim, 50, false, 1, 1),
     });
 }
 

@@ -18,7 +18,7 @@ use crate::normalizer::LinearNormalizer;
 use crate::scheduler::{
     DdimScheduler, DdimSchedulerConfig, DdpmScheduler, DdpmSchedulerConfig, PredictionType,
 };
-use crate::unet::{ConditionalUnet1d, ConditionalUnet1dConfig};
+use crate::unet::{ConditionalUnet1d, ConditionalUnet1dConfig, UnetConvs};
 
 /// An executed action chunk decoded to absolute poses.
 #[derive(Clone, Debug, PartialEq)]
@@ -400,6 +400,23 @@ impl<E: ImageEncoder + Module> DiffusionPolicy<E> {
     where
         E: Sync,
     {
+        self.sample_horizon_with(&UnetConvs::of(&self.unet)?, obs, x, step_noise, parts)
+    }
+
+    /// [`sample_horizon_from`](Self::sample_horizon_from) with the U-Net's weights laid out
+    /// beforehand (`UnetConvs::of(&policy.unet)`), as a server does once for all its chunks;
+    /// every part of the batch reads the same copy.
+    pub fn sample_horizon_with(
+        &self,
+        convs: &UnetConvs,
+        obs: &ObservationBatch,
+        x: Tensor<3>,
+        step_noise: &[Tensor<3>],
+        parts: usize,
+    ) -> crate::Result<Tensor<3>>
+    where
+        E: Sync,
+    {
         let b = obs.batch_size()?;
         let shape = [b, self.horizon, self.action_dim];
         if x.dims() != shape
@@ -424,7 +441,7 @@ impl<E: ImageEncoder + Module> DiffusionPolicy<E> {
             .collect();
         let mut denoised = jobs
             .into_par_iter()
-            .map(|(obs, x, noise)| self.denoise(&obs, x, noise))
+            .map(|(obs, x, noise)| self.denoise(convs, &obs, x, noise))
             .collect::<crate::Result<Vec<_>>>()?;
         let x = if denoised.len() == 1 { denoised.remove(0) } else { Tensor::cat(denoised, 0) };
         self.action_normalizer.unnormalize(x)
@@ -434,6 +451,7 @@ impl<E: ImageEncoder + Module> DiffusionPolicy<E> {
     /// `step_noise` (one `[B, horizon, A]` per step but the last) or DDIM (eta 0).
     fn denoise(
         &self,
+        convs: &UnetConvs,
         obs: &ObservationBatch,
         mut x: Tensor<3>,
         step_noise: Vec<Tensor<3>>,
@@ -441,7 +459,7 @@ impl<E: ImageEncoder + Module> DiffusionPolicy<E> {
         let cond = self.global_condition(obs)?;
         match &self.ddim {
             None => {
-                let unet = self.unet.prepare(self.scheduler.timesteps(), Some(cond))?;
+                let unet = self.unet.prepare_with(convs, self.scheduler.timesteps(), Some(cond))?;
                 let mut noise = step_noise.into_iter();
                 for &t in self.scheduler.timesteps() {
                     let pred = unet.forward(x.clone(), t)?;
@@ -450,7 +468,7 @@ impl<E: ImageEncoder + Module> DiffusionPolicy<E> {
                 }
             }
             Some(ddim) => {
-                let unet = self.unet.prepare(ddim.timesteps(), Some(cond))?;
+                let unet = self.unet.prepare_with(convs, ddim.timesteps(), Some(cond))?;
                 for &t in ddim.timesteps() {
                     let pred = unet.forward(x.clone(), t)?;
                     x = ddim.step(pred, t, x, 0.0, None)?.prev_sample;

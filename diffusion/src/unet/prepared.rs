@@ -7,17 +7,19 @@
 //! are laid out once ([`MatmulConv1d`](crate::kernels::MatmulConv1d)). A denoising step then reads only
 //! the convolution and norm weights.
 
-use crate::kernels::mish;
+use std::borrow::Cow;
+
 use burn::tensor::Tensor;
 
 use super::conditional_unet1d::{ConditionalUnet1d, UnetConvs};
 use crate::error::DiffusionError;
+use crate::kernels::mish;
 
 /// [`ConditionalUnet1d`] with the per-chunk work done (see the module docs).
 #[derive(Debug)]
 pub struct PreparedUnet1d<'a> {
     unet: &'a ConditionalUnet1d,
-    convs: UnetConvs,
+    convs: Cow<'a, UnetConvs>,
     /// Per block: `Mish(g) W_g + b`, `[B, C']` (`[1, C']`, the bias alone, without a condition).
     global_film: Vec<Tensor<2>>,
     /// Per block: `Mish(step(t)) W_s` for each tabulated timestep, `[n_t, C']`.
@@ -28,12 +30,32 @@ pub struct PreparedUnet1d<'a> {
 
 impl ConditionalUnet1d {
     /// Prepares sampling for the denoising `timesteps` with `global_cond: [B, G]` (None when the
-    /// network has no global condition).
+    /// network has no global condition), laying out the convolutions' weights for this chunk.
     pub fn prepare(
         &self,
         timesteps: &[usize],
         global_cond: Option<Tensor<2>>,
     ) -> crate::Result<PreparedUnet1d<'_>> {
+        self.prepare_cow(Cow::Owned(UnetConvs::of(self)?), timesteps, global_cond)
+    }
+
+    /// [`prepare`](Self::prepare) with weights laid out beforehand (`UnetConvs::of(self)`,
+    /// once per set of weights: a checkpoint served for many chunks, or the parts of a batch).
+    pub fn prepare_with<'a>(
+        &'a self,
+        convs: &'a UnetConvs,
+        timesteps: &[usize],
+        global_cond: Option<Tensor<2>>,
+    ) -> crate::Result<PreparedUnet1d<'a>> {
+        self.prepare_cow(Cow::Borrowed(convs), timesteps, global_cond)
+    }
+
+    fn prepare_cow<'a>(
+        &'a self,
+        convs: Cow<'a, UnetConvs>,
+        timesteps: &[usize],
+        global_cond: Option<Tensor<2>>,
+    ) -> crate::Result<PreparedUnet1d<'a>> {
         let (device, batch) = match &global_cond {
             Some(g) => {
                 let [b, d] = g.dims();
@@ -80,7 +102,7 @@ impl ConditionalUnet1d {
         }
         Ok(PreparedUnet1d {
             unet: self,
-            convs: UnetConvs::of(self)?,
+            convs,
             global_film,
             step_film,
             timesteps: timesteps.to_vec(),

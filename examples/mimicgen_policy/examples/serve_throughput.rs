@@ -107,9 +107,11 @@ fn main() {
     // Alternated pairs (in-process call, then the same through the socket), so the machine's
     // drift hits both alike; the overhead is the median of the pairs' differences.
     let (mut inp, mut srv, mut diff) = (vec![], vec![], vec![]);
+    // The weights laid out once, as the server's worker does.
+    let convs = diffusion::unet::UnetConvs::of(&policy.unet).unwrap();
     for k in 0..requests + 2 {
         let t = Instant::now();
-        batcher::infer(&policy, &config, &[&history], &[k as u64], &device).unwrap();
+        batcher::infer(&policy, &convs, &config, &[&history], &[k as u64], &device).unwrap();
         let a = 1e3 * t.elapsed().as_secs_f64();
         let t = Instant::now();
         ws.send(Message::binary(frame.clone())).unwrap();

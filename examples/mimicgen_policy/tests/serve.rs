@@ -107,7 +107,8 @@ fn in_process(
     seed: u64,
 ) -> Vec<f32> {
     let h: VecDeque<Observation> = history.iter().map(|&o| o.clone()).collect();
-    batcher::infer(policy, config, &[&h], &[seed], &Device::flex()).unwrap().remove(0)
+    let convs = diffusion::unet::UnetConvs::of(&policy.unet).unwrap();
+    batcher::infer(policy, &convs, config, &[&h], &[seed], &Device::flex()).unwrap().remove(0)
 }
 
 fn assert_close(got: &[f32], want: &[f32], tol: f32, what: &str) {

@@ -14,6 +14,7 @@ use std::thread::JoinHandle;
 use std::time::Instant;
 
 use burn::tensor::{Device, Tensor, TensorData};
+use diffusion::unet::UnetConvs;
 use equi_core::se3::{Pose, ACTION_DIM};
 use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
@@ -38,9 +39,10 @@ pub fn request_noise(seed: u64, horizon: usize, noised_steps: usize) -> Vec<Vec<
 
 /// Samples one chunk per history (each `n_obs_steps` observations, oldest first) with the
 /// noise of its seed: `[n_action_steps, 7]` absolute world-frame `[pos, axis-angle, gripper]`
-/// actions per history, flat.
+/// actions per history, flat. `convs` is `UnetConvs::of(&policy.unet)`, laid out once.
 pub fn infer(
     policy: &Policy,
+    convs: &UnetConvs,
     config: &RunConfig,
     histories: &[&VecDeque<Observation>],
     seeds: &[u64],
@@ -55,7 +57,8 @@ pub fn infer(
         Tensor::from_data(TensorData::new(values, [b, h, ACTION_DIM]), device)
     };
     let noise: Vec<Tensor<3>> = (1..=noised).map(&tensor).collect();
-    let sampled = policy.sample_horizon_from(&batch, tensor(0), &noise, config.data_parallel)?;
+    let sampled =
+        policy.sample_horizon_with(convs, &batch, tensor(0), &noise, config.data_parallel)?;
     let chunk = policy.decode_chunk(sampled, &currents)?;
     chunk
         .actions
@@ -120,6 +123,8 @@ pub fn work(
     device: &Device,
     max_batch: usize,
 ) {
+    // The U-Net's weights as its products read them, laid out once for every chunk served.
+    let convs = UnetConvs::of(&policy.unet).map_err(|e| format!("the policy's U-Net: {e}"));
     while let Ok(first) = rx.recv() {
         let mut jobs = vec![first];
         while jobs.len() < max_batch.max(1) {
@@ -131,8 +136,12 @@ pub fn work(
         let start = Instant::now();
         let histories: Vec<&VecDeque<Observation>> = jobs.iter().map(|j| &j.history).collect();
         let seeds: Vec<u64> = jobs.iter().map(|j| j.seed).collect();
-        let result =
-            catch_unwind(AssertUnwindSafe(|| infer(policy, config, &histories, &seeds, device)));
+        let result = match &convs {
+            Ok(convs) => catch_unwind(AssertUnwindSafe(|| {
+                infer(policy, convs, config, &histories, &seeds, device)
+            })),
+            Err(e) => Ok(Err(Error::Invalid(e.clone()))),
+        };
         let infer_ms = 1e3 * start.elapsed().as_secs_f64();
         let result = match result {
             Ok(r) => r.map_err(|e| e.to_string()),
@@ -203,8 +212,10 @@ mod tests {
             let chunk = r.recv().unwrap().unwrap();
             assert_eq!(chunk.batch_size, 3);
             assert_eq!(chunk.actions.len(), config.n_action_steps * ACTION7);
+            let convs = UnetConvs::of(&policy.unet).unwrap();
             let alone =
-                infer(&policy, &config, &[&histories[i]], &[10 + i as u64], &device).unwrap();
+                infer(&policy, &convs, &config, &[&histories[i]], &[10 + i as u64], &device)
+                    .unwrap();
             for (a, b) in chunk.actions.iter().zip(&alone[0]) {
                 assert!((a - b).abs() <= 1e-5, "job {i}: {a} batched, {b} alone");
             }

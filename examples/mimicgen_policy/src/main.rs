@@ -51,15 +51,8 @@ enum Command {
         /// Backend to run on (may differ from training).
         #[arg(long, value_enum, default_value = "flex")]
         device: DeviceKind,
-        /// Sampler (default: the checkpoint's).
-        #[arg(long, value_enum)]
-        sampler: Option<SamplerKind>,
-        /// DDIM steps (default: the checkpoint's).
-        #[arg(long)]
-        ddim_steps: Option<usize>,
-        /// Predicted steps executed per chunk (default: the checkpoint's).
-        #[arg(long)]
-        n_action_steps: Option<usize>,
+        #[command(flatten)]
+        sampling: Sampling,
     },
     /// Seconds per action chunk at batch 1 (encoder once + every denoising step) of the
     /// configured policy, with random weights.
@@ -91,6 +84,8 @@ enum Command {
         /// Seed of the noise of requests that carry no __noise_seed__.
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        #[command(flatten)]
+        sampling: Sampling,
     },
     /// Summarise a robomimic/MimicGen HDF5 file.
     Inspect {
@@ -134,6 +129,29 @@ struct RunArgs {
     /// No progress bars.
     #[arg(long)]
     quiet: bool,
+}
+
+/// How a trained policy samples its chunks: settings that leave the weights as they are.
+#[derive(Args, Clone, Copy)]
+struct Sampling {
+    /// Sampler (default: the checkpoint's).
+    #[arg(long, value_enum)]
+    sampler: Option<SamplerKind>,
+    /// DDIM steps (default: the checkpoint's).
+    #[arg(long)]
+    ddim_steps: Option<usize>,
+    /// Predicted steps executed per chunk (default: the checkpoint's).
+    #[arg(long)]
+    n_action_steps: Option<usize>,
+}
+
+impl Sampling {
+    /// Overrides the checkpoint's configuration where a value is given.
+    fn apply(self, c: &mut RunConfig) {
+        c.sampler = self.sampler.unwrap_or(c.sampler);
+        c.ddim_steps = self.ddim_steps.unwrap_or(c.ddim_steps);
+        c.n_action_steps = self.n_action_steps.unwrap_or(c.n_action_steps);
+    }
 }
 
 /// The study's choices; unset values come from the preset.
@@ -450,15 +468,10 @@ fn main_result(cli: Cli) -> Result<()> {
                 output.display()
             );
         }
-        Command::Eval { checkpoint, episodes, device, sampler, ddim_steps, n_action_steps } => {
+        Command::Eval { checkpoint, episodes, device, sampling } => {
             let ckpt = pipeline::resolve_checkpoint(&checkpoint)?;
-            let adjust = |c: &mut RunConfig| {
-                c.sampler = sampler.unwrap_or(c.sampler);
-                c.ddim_steps = ddim_steps.unwrap_or(c.ddim_steps);
-                c.n_action_steps = n_action_steps.unwrap_or(c.n_action_steps);
-            };
             let (config, r, latency) =
-                pipeline::eval_checkpoint(&ckpt, episodes, device, adjust, true)?;
+                pipeline::eval_checkpoint(&ckpt, episodes, device, |c| sampling.apply(c), true)?;
             let sampler = match config.sampler {
                 SamplerKind::Ddpm => format!("DDPM-{}", config.train_timesteps),
                 SamplerKind::Ddim => format!("DDIM-{}", config.ddim_steps),
@@ -498,8 +511,10 @@ fn main_result(cli: Cli) -> Result<()> {
                 1000.0 * secs
             );
         }
-        Command::Serve { checkpoint, host, port, device, max_batch, seed } => {
-            mimicgen_policy::serve::serve(&checkpoint, &host, port, device, max_batch, seed)?
+        Command::Serve { checkpoint, host, port, device, max_batch, seed, sampling } => {
+            mimicgen_policy::serve::serve(&checkpoint, &host, port, device, max_batch, seed, |c| {
+                sampling.apply(c)
+            })?
         }
         Command::Inspect { path } => inspect(&path)?,
         Command::Experts { episodes } => experts(episodes),
@@ -551,6 +566,25 @@ fn exit_quietly_on_closed_pipe() {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn serve_and_eval_override_only_the_sampling_settings_given() {
+        let sampling = |args: &[&str]| match Cli::parse_from(args).command {
+            Some(Command::Serve { sampling, .. } | Command::Eval { sampling, .. }) => sampling,
+            _ => unreachable!("serve or eval"),
+        };
+        let base = RunConfig::preset(Preset::Cpu);
+        let mut c = base.clone();
+        sampling(&["m", "serve", "ckpt", "--sampler", "ddpm", "--n-action-steps", "4"])
+            .apply(&mut c);
+        assert_eq!((c.sampler, c.ddim_steps, c.n_action_steps), (SamplerKind::Ddpm, 16, 4));
+        let mut c = base.clone();
+        sampling(&["m", "eval", "ckpt", "--ddim-steps", "8"]).apply(&mut c);
+        assert_eq!((c.sampler, c.ddim_steps, c.n_action_steps), (base.sampler, 8, 8));
+        let mut c = base.clone();
+        sampling(&["m", "serve", "ckpt"]).apply(&mut c);
+        assert_eq!(c, base);
+    }
 
     #[test]
     fn every_option_reaches_the_config() {

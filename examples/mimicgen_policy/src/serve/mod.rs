@@ -91,7 +91,9 @@ extern "C" fn on_signal(_: libc::c_int) {
 }
 
 /// Serves the checkpoint (a `step-N` folder or a run folder's latest) on `host:port` until
-/// Ctrl-C or SIGTERM.
+/// Ctrl-C or SIGTERM; `adjust` changes the saved configuration's sampling settings (sampler,
+/// DDIM steps, executed steps per chunk) before the policy is built, and the metadata reports
+/// the adjusted values.
 pub fn serve(
     checkpoint: &Path,
     host: &str,
@@ -99,10 +101,14 @@ pub fn serve(
     device: DeviceKind,
     max_batch: usize,
     seed: u64,
+    adjust: impl FnOnce(&mut RunConfig),
 ) -> Result<()> {
     let ckpt = crate::pipeline::resolve_checkpoint(checkpoint)?;
     let d = device.device();
-    let (config, policy) = crate::train::load_checkpoint_as(&ckpt, &d, |c| c.device = device)?;
+    let (config, policy) = crate::train::load_checkpoint_as(&ckpt, &d, |c| {
+        c.device = device;
+        adjust(c);
+    })?;
     let meta = metadata(&config, &ckpt, max_batch);
     let server =
         Server::bind(&format!("{host}:{port}"), policy, &config, &meta, d, max_batch, seed)?;

@@ -11,20 +11,25 @@
 //! 76x76 steps + Diffusion Policy's ConditionalUnet1D [512, 1024, 2048], diffusers' schedulers);
 //! both print one JSON object. The U-Net peer is the re-typed module of
 //! `diffusion/tests/reference/conditional_unet1d.py`, checked against the original by the U-Net
-//! parity test. Each side takes the median of the same number of repetitions after the same
-//! warm-up; the peer runs first, then equi, workload group by group, minutes apart at most.
+//! parity test; `benches/peers/policy_chunk_batches.py` runs `policy_chunk.py` and times its
+//! chunk at batch 8 too. Each side takes the median of the same number of repetitions after the
+//! same warm-up; the peer runs first, then equi, workload group by group, minutes apart at most.
+//! After the table: the read floor of the U-Net's weights (f32 and bf16) against a batch-1
+//! step, and how far bf16 weights move a chunk's actions.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
 
+use burn::module::Module;
 use burn::tensor::{Device, Distribution, Tensor};
+use diffusion::kernels::HostWeights;
 use diffusion::policy::ObservationBatch;
 use diffusion::unet::UnetConvs;
 use equi_nn::encoder::{EquiResNetEncoderConfig, ImageEncoder, PretrainedFaEncoderConfig};
 use mimicgen_policy::config::{Preset, RunConfig, SamplerKind};
 use mimicgen_policy::dataset::sampler::proprio_dim;
-use mimicgen_policy::policy::untrained;
+use mimicgen_policy::policy::{untrained, Policy};
 
 /// Median wall time in milliseconds of `reps` calls after `warm` unmeasured ones.
 fn median_ms(warm: usize, reps: usize, mut f: impl FnMut()) -> f64 {
@@ -149,59 +154,115 @@ fn train_step_ms(encoder: &impl ImageEncoder, ad: &Device, reps: usize) -> f64 {
     })
 }
 
-fn chunk_rows(python: &Path, scripts: &Path, unet_py: &Path, rows: &mut Vec<Row>) {
-    let p = peer(python, &scripts.join("policy_chunk.py"), &["batch"], unet_py);
+/// How a chunk gets its U-Net weights.
+#[derive(Clone, Copy, PartialEq)]
+enum Weights {
+    /// Laid out per chunk, as a lone `sample_horizon` call does.
+    PerChunk,
+    /// Laid out once for every chunk, as `serve` does, in this precision.
+    Once(HostWeights),
+}
+
+fn chunk_rows(python: &Path, scripts: &Path, unet_py: &Path, rows: &mut Vec<Row>) -> Vec<String> {
+    let batches = Path::new(env!("CARGO_MANIFEST_DIR")).join("peers/policy_chunk_batches.py");
+    let chunk_py = scripts.join("policy_chunk.py");
+    let p = peer(python, &batches, &[chunk_py.to_str().expect("a UTF-8 path")], unet_py);
     let dev = Device::flex();
     dev.seed(0);
-    // `served`: the U-Net's weights laid out once for every chunk, as `serve` does; otherwise
-    // once per chunk, as a lone `sample_horizon` call does.
-    let chunk = |sampler: SamplerKind, batch: usize, served: bool, warm: usize, reps: usize| {
-        let mut config = RunConfig::preset(Preset::Paper);
-        config.sampler = sampler;
-        config.ddim_steps = 16;
-        let policy = untrained(&config, &dev).unwrap();
-        let s = config.crop;
-        let proprio = proprio_dim(config.proprio.representation());
-        let obs = ObservationBatch {
-            images: Tensor::random([batch, 2, 3, s, s], Distribution::Uniform(-1.0, 1.0), &dev),
-            proprio: Tensor::random([batch, 2, proprio], Distribution::Uniform(-1.0, 1.0), &dev),
-        };
+    let mut config = RunConfig::preset(Preset::Paper);
+    config.ddim_steps = 16;
+    let policy = |sampler: SamplerKind| {
+        dev.seed(0);
+        untrained(&RunConfig { sampler, ..config.clone() }, &dev).unwrap()
+    };
+    let (ddim, ddpm) = (policy(SamplerKind::Ddim), policy(SamplerKind::Ddpm));
+    let s = config.crop;
+    let proprio = proprio_dim(config.proprio.representation());
+    let obs = |batch: usize| ObservationBatch {
+        images: Tensor::random([batch, 2, 3, s, s], Distribution::Uniform(-1.0, 1.0), &dev),
+        proprio: Tensor::random([batch, 2, proprio], Distribution::Uniform(-1.0, 1.0), &dev),
+    };
+    let draw = |batch: usize| {
+        Tensor::<3>::random([batch, config.horizon, 10], Distribution::Normal(0.0, 1.0), &dev)
+    };
+    let chunk = |policy: &Policy, batch: usize, weights: Weights, warm: usize, reps: usize| {
+        let obs = obs(batch);
         // Batches are cut into one part per core, as evaluation and `serve` sample them.
         let parts = if batch > 1 { 2 } else { 1 };
-        if !served {
+        let Weights::Once(precision) = weights else {
             return median_ms(warm, reps, || {
                 policy.sample_horizon_in_parts(&obs, parts).unwrap().into_data();
             });
-        }
-        let convs = UnetConvs::of(&policy.unet).unwrap();
-        let shape = [batch, config.horizon, 10];
-        let draw = || Tensor::<3>::random(shape, Distribution::Normal(0.0, 1.0), &dev);
-        let noise: Vec<Tensor<3>> = (0..policy.noised_steps()).map(|_| draw()).collect();
+        };
+        let convs = UnetConvs::of(&policy.unet).unwrap().with_host_weights(precision);
+        let noise: Vec<Tensor<3>> = (0..policy.noised_steps()).map(|_| draw(batch)).collect();
         median_ms(warm, reps, || {
-            let x = draw();
-            policy.sample_horizon_with(&convs, &obs, x, &noise, parts).unwrap().into_data();
+            policy
+                .sample_horizon_with(&convs, &obs, draw(batch), &noise, parts)
+                .unwrap()
+                .into_data();
         })
     };
-    rows.push(Row {
-        workload: "paper-size chunk, DDIM-16, batch 1".into(),
-        peer_ms: field(&p, "ddim16_b1_s") * 1e3,
-        equi_ms: chunk(SamplerKind::Ddim, 1, false, 1, 3),
-    });
-    rows.push(Row {
-        workload: "paper-size chunk, DDIM-16, batch 1, weights laid out once (as served)".into(),
-        peer_ms: field(&p, "ddim16_b1_s") * 1e3,
-        equi_ms: chunk(SamplerKind::Ddim, 1, true, 1, 3),
-    });
-    rows.push(Row {
-        workload: "paper-size chunk, DDPM-100, batch 1".into(),
-        peer_ms: field(&p, "ddpm100_b1_s") * 1e3,
-        equi_ms: chunk(SamplerKind::Ddpm, 1, false, 1, 1),
-    });
-    rows.push(Row {
-        workload: "paper-size chunk, DDIM-16, batch 50".into(),
-        peer_ms: field(&p, "ddim16_b50_s") * 1e3,
-        equi_ms: chunk(SamplerKind::Ddim, 50, false, 1, 1),
-    });
+    let peer_b1 = field(&p, "ddim16_b1_s") * 1e3;
+    let mut row = |workload: &str, peer_ms: f64, equi_ms: f64| {
+        rows.push(Row { workload: workload.into(), peer_ms, equi_ms })
+    };
+    row("paper-size chunk, DDIM-16, batch 1", peer_b1, chunk(&ddim, 1, Weights::PerChunk, 1, 3));
+    let once = chunk(&ddim, 1, Weights::Once(HostWeights::F32), 1, 3);
+    row("paper-size chunk, DDIM-16, batch 1, weights laid out once (as served)", peer_b1, once);
+    let bf16 = chunk(&ddim, 1, Weights::Once(HostWeights::Bf16), 1, 3);
+    row("paper-size chunk, DDIM-16, batch 1, bf16 U-Net weights laid out once", peer_b1, bf16);
+    let ddpm100 = chunk(&ddpm, 1, Weights::PerChunk, 1, 1);
+    row("paper-size chunk, DDPM-100, batch 1", field(&p, "ddpm100_b1_s") * 1e3, ddpm100);
+    for batch in [8, 50] {
+        row(
+            &format!("paper-size chunk, DDIM-16, batch {batch}"),
+            field(&p, &format!("ddim16_b{batch}_s")) * 1e3,
+            chunk(&ddim, batch, Weights::PerChunk, 1, 1),
+        );
+    }
+    let mut notes = vec![];
+    // The floor of a batch-1 step: reading every U-Net weight once, on both cores.
+    let params = ddim.unet.num_params();
+    for (name, bytes, step_ms) in [("f32", 4, once), ("bf16", 2, bf16)] {
+        let floor = read_ms(params * bytes);
+        let per_step = step_ms / 16.0;
+        notes.push(format!(
+            "U-Net weights in {name}: {:.2} GB, read once in {floor:.1} ms; a batch-1 DDIM-16 chunk \
+             laid out once takes {step_ms:.1} ms, {per_step:.1} ms per step with the encoder ({:.2}x the floor)",
+            (params * bytes) as f64 / 1e9,
+            per_step / floor
+        ));
+    }
+    // What bf16 weights change: the same observation and noise through both.
+    let (o, x) = (obs(1), draw(1));
+    let sample = |precision| {
+        let convs = UnetConvs::of(&ddim.unet).unwrap().with_host_weights(precision);
+        let y = ddim.sample_horizon_with(&convs, &o, x.clone(), &[], 1).unwrap();
+        y.into_data().as_slice::<f32>().unwrap().to_vec()
+    };
+    let (a, b) = (sample(HostWeights::F32), sample(HostWeights::Bf16));
+    let diff = a.iter().zip(&b).map(|(p, q)| (p - q).abs()).fold(0f32, f32::max);
+    let range = a.iter().map(|v| v.abs()).fold(0f32, f32::max);
+    notes.push(format!(
+        "bf16 against f32 U-Net weights, one DDIM-16 chunk of the randomly initialised paper-size \
+         policy: largest action difference {diff:.2e} (largest action magnitude {range:.2})"
+    ));
+    notes
+}
+
+/// Median milliseconds of summing `bytes` of memory on two threads (a plain read).
+fn read_ms(bytes: usize) -> f64 {
+    let words = vec![1u64; bytes / 8];
+    median_ms(1, 5, || {
+        let (a, b) = words.split_at(words.len() / 2);
+        let sum = |w: &[u64]| w.iter().fold(0u64, |s, &v| s.wrapping_add(v));
+        let (x, y) = std::thread::scope(|t| {
+            let h = t.spawn(|| sum(a));
+            (sum(b), h.join().unwrap())
+        });
+        std::hint::black_box(x.wrapping_add(y));
+    })
 }
 
 fn cpu_model() -> String {
@@ -237,8 +298,9 @@ fn main() {
     if wants("encoder") {
         encoder_rows(&python, &scripts, &unet_py, &mut rows);
     }
+    let mut notes = vec![];
     if wants("chunk") {
-        chunk_rows(&python, &scripts, &unet_py, &mut rows);
+        notes = chunk_rows(&python, &scripts, &unet_py, &mut rows);
     }
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
     println!("\n{} ({threads} threads); PyTorch with 2 threads, equi on flex\n", cpu_model());
@@ -252,5 +314,8 @@ fn main() {
             r.equi_ms,
             r.peer_ms / r.equi_ms
         );
+    }
+    for n in &notes {
+        println!("\n{n}");
     }
 }

@@ -14,6 +14,7 @@ use equi_nn::encoder::ImageEncoder;
 use rayon::prelude::*;
 
 use crate::error::DiffusionError;
+use crate::kernels::HostWeights;
 use crate::normalizer::LinearNormalizer;
 use crate::scheduler::{
     DdimScheduler, DdimSchedulerConfig, DdpmScheduler, DdpmSchedulerConfig, PredictionType,
@@ -57,6 +58,10 @@ pub struct DiffusionPolicyConfig {
     /// it; [`DiffusionPolicy::predict_absolute`] decodes back to absolute poses).
     #[config(default = "ActionRepresentation::Relative")]
     pub action_representation: ActionRepresentation,
+    /// The precision of the U-Net weights that batch-1 sampling on a CPU device reads
+    /// ([`HostWeights`]); the module's own weights stay f32.
+    #[config(default = "HostWeights::F32")]
+    pub host_weights: HostWeights,
 }
 
 /// The sampler used at inference.
@@ -127,6 +132,8 @@ pub struct DiffusionPolicy<E> {
     ddim: Option<DdimScheduler>,
     #[module(skip)]
     action_representation: ActionRepresentation,
+    #[module(skip)]
+    host_weights: HostWeights,
     horizon: usize,
     n_obs_steps: usize,
     n_action_steps: usize,
@@ -186,6 +193,7 @@ impl DiffusionPolicyConfig {
             scheduler: self.scheduler.init()?,
             ddim,
             action_representation: self.action_representation,
+            host_weights: self.host_weights,
             horizon: self.horizon,
             n_obs_steps: self.n_obs_steps,
             n_action_steps: self.n_action_steps,
@@ -380,6 +388,12 @@ impl<E: ImageEncoder + Module> DiffusionPolicy<E> {
         self.sample_horizon_from(obs, x, &step_noise, parts)
     }
 
+    /// The U-Net's weights as sampling lays them out: `UnetConvs::of(&self.unet)` with the
+    /// configured [`HostWeights`].
+    pub fn unet_convs(&self) -> crate::Result<UnetConvs> {
+        Ok(UnetConvs::of(&self.unet)?.with_host_weights(self.host_weights))
+    }
+
     /// DDPM's steps that add noise (every one but the last); 0 for DDIM (eta 0).
     pub fn noised_steps(&self) -> usize {
         match &self.ddim {
@@ -400,11 +414,11 @@ impl<E: ImageEncoder + Module> DiffusionPolicy<E> {
     where
         E: Sync,
     {
-        self.sample_horizon_with(&UnetConvs::of(&self.unet)?, obs, x, step_noise, parts)
+        self.sample_horizon_with(&self.unet_convs()?, obs, x, step_noise, parts)
     }
 
     /// [`sample_horizon_from`](Self::sample_horizon_from) with the U-Net's weights laid out
-    /// beforehand (`UnetConvs::of(&policy.unet)`), as a server does once for all its chunks;
+    /// beforehand ([`unet_convs`](Self::unet_convs)), as a server does once for all its chunks;
     /// every part of the batch reads the same copy.
     pub fn sample_horizon_with(
         &self,

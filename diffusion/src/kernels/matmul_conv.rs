@@ -20,6 +20,7 @@
 
 use std::sync::{Arc, OnceLock};
 
+use burn::config::Config;
 use burn::nn::conv::{Conv1d, ConvTranspose1d};
 use burn::nn::PaddingConfig1d;
 use burn::tensor::{DType, Tensor, TensorData};
@@ -27,8 +28,18 @@ use burn::tensor::{DType, Tensor, TensorData};
 use equi_nn::kernels::is_cpu;
 
 use super::conv1d_op::{matmul_conv1d, Geometry};
-use super::skinny_matmul::{skinny_matmul, MAX_SKINNY_N};
+use super::skinny_matmul::{skinny_matmul, skinny_matmul_bf16, to_bf16_bits, MAX_SKINNY_N};
 use crate::error::DiffusionError;
+
+/// The precision of the host copy of a weight that the few-column product reads (batch-1
+/// sampling on a CPU device). Training, wide products and other devices use the f32 tensor.
+#[derive(Config, Debug, Copy, PartialEq, Eq)]
+pub enum HostWeights {
+    /// The weights as trained.
+    F32,
+    /// Each weight rounded to the nearest bfloat16 (8 significant bits): half the bytes read.
+    Bf16,
+}
 
 /// A `Conv1d` or `ConvTranspose1d` (dilation 1, one group) as a matrix product.
 #[derive(Clone, Debug)]
@@ -51,29 +62,45 @@ fn flatten(weight: Tensor<3>) -> Tensor<2> {
     weight.reshape([o, i * k])
 }
 
+/// The row-major host values of `W'`.
+#[derive(Debug)]
+enum Host {
+    F32(TensorData),
+    Bf16(Vec<u16>),
+}
+
 /// `W'`, with the host copy that [`skinny_matmul`] reads, made on the first product that uses it.
 #[derive(Clone, Debug)]
 struct Weight {
     tensor: Tensor<2>,
+    precision: HostWeights,
     /// `Some` for an `f32` weight of a CPU device that tracks no gradient.
-    host: OnceLock<Option<Arc<TensorData>>>,
+    host: OnceLock<Option<Arc<Host>>>,
 }
 
 impl Weight {
     fn new(tensor: Tensor<2>) -> Self {
-        Self { tensor, host: OnceLock::new() }
+        Self { tensor, precision: HostWeights::F32, host: OnceLock::new() }
     }
 
-    /// The row-major host values, where the host product may read them (a weight that tracks
-    /// gradients stays a tensor, so the product stays differentiable).
-    fn host(&self) -> Option<&[f32]> {
+    /// The host values, where the host product may read them (a weight that tracks gradients
+    /// stays a tensor, so the product stays differentiable).
+    fn host(&self) -> Option<&Host> {
         let data = self.host.get_or_init(|| {
             let readable = is_cpu(&self.tensor.device())
                 && self.tensor.dtype() == DType::F32
                 && !self.tensor.is_tracked();
-            readable.then(|| Arc::new(self.tensor.clone().into_data()))
+            readable.then(|| {
+                let data = self.tensor.clone().into_data();
+                Arc::new(match self.precision {
+                    HostWeights::F32 => Host::F32(data),
+                    HostWeights::Bf16 => {
+                        Host::Bf16(to_bf16_bits(data.as_slice::<f32>().expect("an f32 weight")))
+                    }
+                })
+            })
         });
-        data.as_deref().map(|d| d.as_slice::<f32>().expect("an f32 weight"))
+        data.as_deref()
     }
 }
 
@@ -130,6 +157,14 @@ impl MatmulConv1d {
                 upsample: conv.stride - 1,
             },
         })
+    }
+
+    /// The same map with its host copy in `precision` (see [`HostWeights`]).
+    pub fn with_host_weights(mut self, precision: HostWeights) -> Self {
+        if precision != self.weight.precision {
+            self.weight = Weight { precision, ..Weight::new(self.weight.tensor) };
+        }
+        self
     }
 
     /// `[B, C_in, T] -> [B, C_out, T_out]`.
@@ -215,8 +250,14 @@ impl MatmulConv1d {
                 let device = cols.device();
                 let data = cols.into_data();
                 let x = data.as_slice::<f32>().expect("an f32 input");
-                let o = w.len() / kc;
-                Tensor::from_data(TensorData::new(skinny_matmul(w, x, o, kc, n), [o, n]), &device)
+                let o = self.weight.tensor.dims()[0];
+                let y = match w {
+                    Host::F32(w) => {
+                        skinny_matmul(w.as_slice::<f32>().expect("an f32 weight"), x, o, kc, n)
+                    }
+                    Host::Bf16(w) => skinny_matmul_bf16(w, x, o, kc, n),
+                };
+                Tensor::from_data(TensorData::new(y, [o, n]), &device)
             }
             None => self.weight.tensor.clone().matmul(cols),
         }
@@ -257,6 +298,35 @@ mod tests {
                 assert!(e < 1e-5, "conv {cin}->{cout} k{k} s{stride} p{pad} T{t} B{batch}: {e}");
             }
         }
+    }
+
+    #[test]
+    fn bf16_host_weights_compute_the_conv_of_the_rounded_weights() {
+        let d = Device::flex();
+        let original =
+            Conv1dConfig::new(12, 10, 5).with_padding(PaddingConfig1d::Explicit(2, 2)).init(&d);
+        let mut conv = original.clone();
+        let m = MatmulConv1d::from_conv1d(&conv).unwrap().with_host_weights(HostWeights::Bf16);
+        let x = Tensor::<3>::random([1, 12, 16], Distribution::Normal(0.0, 1.0), &d);
+        let exact = conv.forward(x.clone());
+        let w = conv.weight.val().into_data();
+        let rounded: Vec<f32> = to_bf16_bits(w.as_slice::<f32>().unwrap())
+            .into_iter()
+            .map(|b| burn::tensor::bf16::from_bits(b).to_f32())
+            .collect();
+        conv.weight = burn::module::Param::from_tensor(Tensor::from_data(
+            TensorData::new(rounded, [10, 12, 5]),
+            &d,
+        ));
+        let got = m.forward(x.clone());
+        assert!(max_diff(conv.forward(x), got.clone()) < 1e-5, "the rounded weights' conv");
+        // Rounding moves each weight by at most 2^-8 of itself: the output moves, but little.
+        let moved = max_diff(exact.clone(), got);
+        let scale = exact.abs().max().into_scalar::<f32>();
+        assert!(moved > 0.0 && moved < 2e-2 * scale, "moved {moved} of {scale}");
+        // Products wider than the host product takes (5 x 16 columns) use the f32 weights.
+        let x5 = Tensor::<3>::random([5, 12, 16], Distribution::Normal(0.0, 1.0), &d);
+        assert!(max_diff(original.forward(x5.clone()), m.forward(x5)) < 1e-5);
     }
 
     #[test]

@@ -5,7 +5,7 @@
 //! - [`MatmulConv1d`]: a 1-D (transposed) convolution as one matrix product, its weight laid out
 //!   once; on the CPU its product is one differentiable operation (`conv1d_op.rs`), and one with
 //!   a few columns, as batch-1 sampling runs, reads the weights once in place
-//!   (`skinny_matmul.rs`).
+//!   (`skinny_matmul.rs`), in f32 or, by choice ([`HostWeights`]), in bfloat16.
 //! - [`mish`](mod@mish): Mish as one pass with one `exp` per element, forward and backward.
 
 // The backend extensions name ndarray, which burn 0.22 deprecates in favour of flex.
@@ -16,5 +16,5 @@ mod matmul_conv;
 pub mod mish;
 mod skinny_matmul;
 
-pub use matmul_conv::MatmulConv1d;
+pub use matmul_conv::{HostWeights, MatmulConv1d};
 pub use mish::mish;

@@ -16,7 +16,7 @@ use equi_nn::kernels::group_norm;
 
 use crate::kernels::mish;
 
-use crate::kernels::MatmulConv1d;
+use crate::kernels::{HostWeights, MatmulConv1d};
 
 /// Conv1d -> GroupNorm -> Mish.
 #[derive(Module, Debug)]
@@ -70,6 +70,14 @@ impl ResidualBlockConvs {
             ],
             residual: block.residual_conv.as_ref().map(MatmulConv1d::from_conv1d).transpose()?,
         })
+    }
+
+    /// The same convolutions with their host copies in `p`.
+    pub fn with_host_weights(self, p: HostWeights) -> Self {
+        Self {
+            blocks: self.blocks.map(|c| c.with_host_weights(p)),
+            residual: self.residual.map(|c| c.with_host_weights(p)),
+        }
     }
 }
 

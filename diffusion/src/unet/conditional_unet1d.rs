@@ -21,7 +21,7 @@ use super::blocks::{
 };
 use crate::error::DiffusionError;
 use crate::kernels::mish;
-use crate::kernels::MatmulConv1d;
+use crate::kernels::{HostWeights, MatmulConv1d};
 
 /// Configuration of a [`ConditionalUnet1d`]; defaults follow the paper.
 #[derive(Config, Debug)]
@@ -371,5 +371,19 @@ impl UnetConvs {
             final_block: MatmulConv1d::from_conv1d(&unet.final_block.conv)?,
             final_conv: MatmulConv1d::from_conv1d(&unet.final_conv)?,
         })
+    }
+
+    /// The same convolutions with the host copies that batch-1 sampling reads in `p`
+    /// ([`HostWeights::Bf16`] halves the bytes a denoising step reads).
+    pub fn with_host_weights(self, p: HostWeights) -> Self {
+        let res = |r: ResidualBlockConvs| r.with_host_weights(p);
+        let conv = |c: MatmulConv1d| c.with_host_weights(p);
+        Self {
+            down: self.down.into_iter().map(|(a, b, d)| (res(a), res(b), d.map(conv))).collect(),
+            mid: self.mid.into_iter().map(res).collect(),
+            up: self.up.into_iter().map(|(a, b, u)| (res(a), res(b), conv(u))).collect(),
+            final_block: conv(self.final_block),
+            final_conv: conv(self.final_conv),
+        }
     }
 }

@@ -138,6 +138,27 @@ pub enum SamplerKind {
     Ddim,
 }
 
+/// The precision of the U-Net weights that batch-1 sampling reads on a CPU device.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize, ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum UnetWeights {
+    /// As trained.
+    #[default]
+    F32,
+    /// Rounded to bfloat16: half the bytes read per denoising step.
+    Bf16,
+}
+
+impl UnetWeights {
+    /// The diffusion crate's setting.
+    pub fn host_weights(self) -> diffusion::kernels::HostWeights {
+        match self {
+            Self::F32 => diffusion::kernels::HostWeights::F32,
+            Self::Bf16 => diffusion::kernels::HostWeights::Bf16,
+        }
+    }
+}
+
 /// What the denoiser predicts (diffusers' `prediction_type`).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize, ValueEnum)]
 #[serde(rename_all = "kebab-case")]
@@ -274,6 +295,9 @@ pub struct RunConfig {
     pub sampler: SamplerKind,
     /// DDIM steps.
     pub ddim_steps: usize,
+    /// The U-Net weights batch-1 sampling reads; older configurations read f32.
+    #[serde(default)]
+    pub unet_weights: UnetWeights,
     /// Backend.
     pub device: DeviceKind,
     /// torchvision ResNet weights (`resnet18-f37072fd.pth`) for the pretrained encoders.
@@ -354,6 +378,7 @@ impl RunConfig {
                 prediction: PredictionKind::Sample,
                 sampler: SamplerKind::Ddim,
                 ddim_steps: 16,
+                unet_weights: UnetWeights::F32,
                 device: DeviceKind::Flex,
                 pretrained: None,
                 dataset: None,

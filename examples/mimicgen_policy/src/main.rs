@@ -8,7 +8,7 @@ use std::process::ExitCode;
 use clap::{Args, Parser, Subcommand};
 use mimicgen_policy::config::{
     ActionKind, Activation, DeviceKind, EncoderKind, ObservationKind, PredictionKind, Preset,
-    ProprioKind, RunConfig, SamplerKind,
+    ProprioKind, RunConfig, SamplerKind, UnetWeights,
 };
 use mimicgen_policy::dataset::generate::expert_outcomes;
 use mimicgen_policy::dataset::{hdf5, ActionFormat, ArrayData};
@@ -143,6 +143,9 @@ struct Sampling {
     /// Predicted steps executed per chunk (default: the checkpoint's).
     #[arg(long)]
     n_action_steps: Option<usize>,
+    /// The U-Net weights batch-1 sampling reads on the CPU (default: the checkpoint's).
+    #[arg(long, value_enum)]
+    unet_weights: Option<UnetWeights>,
 }
 
 impl Sampling {
@@ -151,6 +154,7 @@ impl Sampling {
         c.sampler = self.sampler.unwrap_or(c.sampler);
         c.ddim_steps = self.ddim_steps.unwrap_or(c.ddim_steps);
         c.n_action_steps = self.n_action_steps.unwrap_or(c.n_action_steps);
+        c.unet_weights = self.unet_weights.unwrap_or(c.unet_weights);
     }
 }
 
@@ -579,8 +583,10 @@ mod tests {
             .apply(&mut c);
         assert_eq!((c.sampler, c.ddim_steps, c.n_action_steps), (SamplerKind::Ddpm, 16, 4));
         let mut c = base.clone();
-        sampling(&["m", "eval", "ckpt", "--ddim-steps", "8"]).apply(&mut c);
+        sampling(&["m", "eval", "ckpt", "--ddim-steps", "8", "--unet-weights", "bf16"])
+            .apply(&mut c);
         assert_eq!((c.sampler, c.ddim_steps, c.n_action_steps), (base.sampler, 8, 8));
+        assert_eq!(c.unet_weights, UnetWeights::Bf16);
         let mut c = base.clone();
         sampling(&["m", "serve", "ckpt"]).apply(&mut c);
         assert_eq!(c, base);

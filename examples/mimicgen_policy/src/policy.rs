@@ -139,6 +139,7 @@ pub fn policy_config(config: &RunConfig) -> DiffusionPolicyConfig {
         SamplerKind::Ddim => Sampler::Ddim(config.ddim_steps),
     })
     .with_action_representation(config.actions.representation())
+    .with_host_weights(config.unet_weights.host_weights())
 }
 
 /// The paper's per-feature normalisation: positions and gripper range-normalised to [-1, 1],

@@ -39,7 +39,7 @@ pub fn request_noise(seed: u64, horizon: usize, noised_steps: usize) -> Vec<Vec<
 
 /// Samples one chunk per history (each `n_obs_steps` observations, oldest first) with the
 /// noise of its seed: `[n_action_steps, 7]` absolute world-frame `[pos, axis-angle, gripper]`
-/// actions per history, flat. `convs` is `UnetConvs::of(&policy.unet)`, laid out once.
+/// actions per history, flat. `convs` is `policy.unet_convs()`, laid out once.
 pub fn infer(
     policy: &Policy,
     convs: &UnetConvs,
@@ -124,7 +124,7 @@ pub fn work(
     max_batch: usize,
 ) {
     // The U-Net's weights as its products read them, laid out once for every chunk served.
-    let convs = UnetConvs::of(&policy.unet).map_err(|e| format!("the policy's U-Net: {e}"));
+    let convs = policy.unet_convs().map_err(|e| format!("the policy's U-Net: {e}"));
     while let Ok(first) = rx.recv() {
         let mut jobs = vec![first];
         while jobs.len() < max_batch.max(1) {

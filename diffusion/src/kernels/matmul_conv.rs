@@ -9,8 +9,8 @@
 //!
 //! burn's own conv re-lays-out the weight on every call; at batch 1 a U-Net step is bound by
 //! reading weights, so sampling keeps `W'` and reuses it for every denoising step. On a CPU
-//! device (flex, ndarray) a product with at most [`MAX_SKINNY_N`] columns reads a host copy of
-//! `W'` once per call ([`skinny_matmul`]); wider products, other devices, and weights or inputs
+//! device (flex, ndarray) a product with at most [`MAX_SKINNY_N`] columns reads a packed host
+//! copy of `W'` once per call ([`SkinnyWeights`]); wider products, other devices, and weights or inputs
 //! that track gradients use burn's matmul. In training the product is differentiable: its
 //! backward is two matrix products and the slices' scatter, where burn's conv1d backward runs a
 //! transposed convolution (the CPU preset's U-Net, forward + backward at batch 16 on flex:
@@ -28,7 +28,7 @@ use burn::tensor::{DType, Tensor, TensorData};
 use equi_nn::kernels::is_cpu;
 
 use super::conv1d_op::{matmul_conv1d, Geometry};
-use super::skinny_matmul::{skinny_matmul, skinny_matmul_bf16, to_bf16_bits, MAX_SKINNY_N};
+use super::skinny_matmul::{SkinnyWeights, MAX_SKINNY_N};
 use crate::error::DiffusionError;
 
 /// The precision of the host copy of a weight that the few-column product reads (batch-1
@@ -62,20 +62,14 @@ fn flatten(weight: Tensor<3>) -> Tensor<2> {
     weight.reshape([o, i * k])
 }
 
-/// The row-major host values of `W'`.
-#[derive(Debug)]
-enum Host {
-    F32(TensorData),
-    Bf16(Vec<u16>),
-}
-
-/// `W'`, with the host copy that [`skinny_matmul`] reads, made on the first product that uses it.
+/// `W'`, with the packed host copy that [`SkinnyWeights`] multiplies, made on the first product
+/// that uses it.
 #[derive(Clone, Debug)]
 struct Weight {
     tensor: Tensor<2>,
     precision: HostWeights,
     /// `Some` for an `f32` weight of a CPU device that tracks no gradient.
-    host: OnceLock<Option<Arc<Host>>>,
+    host: OnceLock<Option<Arc<SkinnyWeights>>>,
 }
 
 impl Weight {
@@ -83,24 +77,21 @@ impl Weight {
         Self { tensor, precision: HostWeights::F32, host: OnceLock::new() }
     }
 
-    /// The host values, where the host product may read them (a weight that tracks gradients
-    /// stays a tensor, so the product stays differentiable).
-    fn host(&self) -> Option<&Host> {
-        let data = self.host.get_or_init(|| {
+    /// The packed host copy, where the host product may read it (a weight that tracks
+    /// gradients stays a tensor, so the product stays differentiable).
+    fn host(&self) -> Option<&SkinnyWeights> {
+        let packed = self.host.get_or_init(|| {
             let readable = is_cpu(&self.tensor.device())
                 && self.tensor.dtype() == DType::F32
                 && !self.tensor.is_tracked();
             readable.then(|| {
+                let [m, k] = self.tensor.dims();
                 let data = self.tensor.clone().into_data();
-                Arc::new(match self.precision {
-                    HostWeights::F32 => Host::F32(data),
-                    HostWeights::Bf16 => {
-                        Host::Bf16(to_bf16_bits(data.as_slice::<f32>().expect("an f32 weight")))
-                    }
-                })
+                let w = data.as_slice::<f32>().expect("an f32 weight");
+                Arc::new(SkinnyWeights::pack(w, m, k, self.precision))
             })
         });
-        data.as_deref()
+        packed.as_deref()
     }
 }
 
@@ -242,7 +233,7 @@ impl MatmulConv1d {
 
     /// `W' @ cols`, `[C_out, C_in k] @ [C_in k, N] -> [C_out, N]`.
     fn product(&self, cols: Tensor<2>) -> Tensor<2> {
-        let [kc, n] = cols.dims();
+        let [_, n] = cols.dims();
         // The host product cuts the graph, so an input that tracks gradients goes to burn's.
         let host = n <= MAX_SKINNY_N && cols.dtype() == DType::F32 && !cols.is_tracked();
         match self.weight.host().filter(|_| host) {
@@ -250,14 +241,8 @@ impl MatmulConv1d {
                 let device = cols.device();
                 let data = cols.into_data();
                 let x = data.as_slice::<f32>().expect("an f32 input");
-                let o = self.weight.tensor.dims()[0];
-                let y = match w {
-                    Host::F32(w) => {
-                        skinny_matmul(w.as_slice::<f32>().expect("an f32 weight"), x, o, kc, n)
-                    }
-                    Host::Bf16(w) => skinny_matmul_bf16(w, x, o, kc, n),
-                };
-                Tensor::from_data(TensorData::new(y, [o, n]), &device)
+                let y = w.matmul(x, n);
+                Tensor::from_data(TensorData::new(y, [w.rows(), n]), &device)
             }
             None => self.weight.tensor.clone().matmul(cols),
         }
@@ -310,9 +295,11 @@ mod tests {
         let x = Tensor::<3>::random([1, 12, 16], Distribution::Normal(0.0, 1.0), &d);
         let exact = conv.forward(x.clone());
         let w = conv.weight.val().into_data();
-        let rounded: Vec<f32> = to_bf16_bits(w.as_slice::<f32>().unwrap())
-            .into_iter()
-            .map(|b| burn::tensor::bf16::from_bits(b).to_f32())
+        let rounded: Vec<f32> = w
+            .as_slice::<f32>()
+            .unwrap()
+            .iter()
+            .map(|&v| burn::tensor::bf16::from_f32(v).to_f32())
             .collect();
         conv.weight = burn::module::Param::from_tensor(Tensor::from_data(
             TensorData::new(rounded, [10, 12, 5]),

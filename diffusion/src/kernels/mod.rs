@@ -4,7 +4,7 @@
 //!
 //! - [`MatmulConv1d`]: a 1-D (transposed) convolution as one matrix product, its weight laid out
 //!   once; on the CPU its product is one differentiable operation (`conv1d_op.rs`), and one with
-//!   a few columns, as batch-1 sampling runs, reads the weights once in place
+//!   a few columns, as batch-1 sampling runs, reads the weights once, packed in row panels
 //!   (`skinny_matmul.rs`), in f32 or, by choice ([`HostWeights`]), in bfloat16.
 //! - [`mish`](mod@mish): Mish as one pass with one `exp` per element, forward and backward.
 

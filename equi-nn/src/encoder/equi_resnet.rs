@@ -32,7 +32,6 @@ use super::{FeatureRepresentation, ImageEncoder};
 use crate::error::NnError;
 use crate::field_type::FieldType;
 use crate::geometric_tensor::GeometricTensor;
-use crate::kernels::forward_conv2d;
 use crate::normalization::InnerBatchNorm;
 use crate::pointwise::{Nonlinearity, PointwiseNonlinearity};
 use crate::pooling::PointwiseMaxPool;
@@ -387,21 +386,20 @@ impl ExportedEquiResNet {
     /// `[B, C, H, W] -> [B, features]`, the same function as the equivariant encoder.
     pub fn forward(&self, images: Tensor<4>) -> Tensor<2> {
         let f = |x| self.nonlinearity.apply(x);
-        let conv = |c: &Conv2d, x| forward_conv2d(c, x);
-        let mut x = f(conv(&self.stem, images));
+        let mut x = f(self.stem.forward(images));
         let keypoints = self.keypoints.as_ref().map(|k| k.forward(x.clone()));
         for (i, b) in self.blocks.iter().enumerate() {
             let shortcut = match &b.skip {
-                Some(s) => conv(s, x.clone()),
+                Some(s) => s.forward(x.clone()),
                 None => x.clone(),
             };
-            x = f(conv(&b.conv2, f(conv(&b.conv1, x))) + shortcut);
+            x = f(b.conv2.forward(f(b.conv1.forward(x))) + shortcut);
             if (i + 1) % self.blocks_per_stage == 0 {
                 let k = self.pools[i / self.blocks_per_stage];
                 x = max_pool2d(x, MaxPoolOptions::new([k, k]));
             }
         }
-        let y = conv(&self.head, x);
+        let y = self.head.forward(x);
         let [b, c, _, _] = y.dims();
         let y = y.max_dims(&[2, 3]).reshape([b, c]);
         match keypoints {

@@ -73,7 +73,7 @@ pub struct ExportedRegularKeypoints {
 impl ExportedRegularKeypoints {
     /// `[B, F * N, H, W] -> [B, 2K * N]`, the same function as [`RegularKeypoints::forward`].
     pub fn forward(&self, x: Tensor<4>) -> Tensor<2> {
-        keypoints_in_field_frames(crate::kernels::forward_conv2d(&self.conv, x), self.group_order)
+        keypoints_in_field_frames(self.conv.forward(x), self.group_order)
     }
 }
 

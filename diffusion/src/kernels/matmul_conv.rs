@@ -20,7 +20,6 @@
 
 use std::sync::{Arc, OnceLock};
 
-use burn::config::Config;
 use burn::nn::conv::{Conv1d, ConvTranspose1d};
 use burn::nn::PaddingConfig1d;
 use burn::tensor::{DType, Tensor, TensorData};
@@ -28,18 +27,8 @@ use burn::tensor::{DType, Tensor, TensorData};
 use equi_nn::kernels::is_cpu;
 
 use super::conv1d_op::{matmul_conv1d, Geometry};
-use super::skinny_matmul::{SkinnyWeights, MAX_SKINNY_N};
+use super::skinny_matmul::{HostWeights, SkinnyWeights, MAX_SKINNY_N};
 use crate::error::DiffusionError;
-
-/// The precision of the host copy of a weight that the few-column product reads (batch-1
-/// sampling on a CPU device). Training, wide products and other devices use the f32 tensor.
-#[derive(Config, Debug, Copy, PartialEq, Eq)]
-pub enum HostWeights {
-    /// The weights as trained.
-    F32,
-    /// Each weight rounded to the nearest bfloat16 (8 significant bits): half the bytes read.
-    Bf16,
-}
 
 /// A `Conv1d` or `ConvTranspose1d` (dilation 1, one group) as a matrix product.
 #[derive(Clone, Debug)]

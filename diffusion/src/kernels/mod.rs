@@ -16,5 +16,6 @@ mod matmul_conv;
 pub mod mish;
 mod skinny_matmul;
 
-pub use matmul_conv::{HostWeights, MatmulConv1d};
+pub use matmul_conv::MatmulConv1d;
 pub use mish::mish;
+pub use skinny_matmul::HostWeights;

@@ -24,6 +24,11 @@ EXTERNAL = "agentview"
 # robosuite's eye-in-hand camera has a 75 degree field of view; the policy sees more of the
 # table with a wider one, as the paper widens it.
 DEFAULT_FOVY = 90.0
+# robosuite mounts the eye-in-hand camera 5 cm beside the gripper's axis, looking along it; the
+# gripper's fingers and a held cube then hide the table on one side of the image. On the axis
+# (0, 0, 0 in the hand's frame: the hand's origin, about 10 cm above the grip site) the view is
+# centred on the gripper, so a turn of the gripper turns the image about its centre.
+DEFAULT_IN_HAND_POS = (0.05, 0.0, 0.0)
 OBS_KEYS = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos")
 
 
@@ -36,8 +41,9 @@ def controller_config():
     return cfg
 
 
-def make_env(task, image_size, fovy=DEFAULT_FOVY, horizon=400):
-    """The task's environment with both cameras at `image_size` pixels."""
+def make_env(task, image_size, fovy=DEFAULT_FOVY, horizon=400, in_hand_pos=DEFAULT_IN_HAND_POS):
+    """The task's environment with both cameras at `image_size` pixels, the eye-in-hand camera
+    with field of view `fovy` at `in_hand_pos` in the hand's frame."""
     if task not in TASKS:
         raise SystemExit(f"unknown task '{task}': one of {', '.join(TASKS)}")
     kwargs = dict(
@@ -57,6 +63,7 @@ def make_env(task, image_size, fovy=DEFAULT_FOVY, horizon=400):
     )
     env = robosuite.make(TASKS[task], **kwargs)
     env.equi_fovy = fovy
+    env.equi_in_hand_pos = np.asarray(in_hand_pos, dtype=np.float64)
     env.equi_env_args = {
         "env_name": TASKS[task],
         "type": 1,
@@ -64,6 +71,7 @@ def make_env(task, image_size, fovy=DEFAULT_FOVY, horizon=400):
         "env_kwargs": {
             **{k: v for k, v in kwargs.items()},
             "camera_fovy": {IN_HAND: fovy},
+            "camera_pos": {IN_HAND: [float(v) for v in in_hand_pos]},
             "image_convention": "opencv",
         },
     }
@@ -71,14 +79,17 @@ def make_env(task, image_size, fovy=DEFAULT_FOVY, horizon=400):
 
 
 def reset(env, seed):
-    """Resets `env` to the episode of `seed` (object placement and arm noise) and widens the
-    eye-in-hand camera; returns the first observation."""
+    """Resets `env` to the episode of `seed` (object placement and arm noise) and sets the
+    eye-in-hand camera's field of view and position; returns the first observation."""
     env.rng = np.random.default_rng(seed)
     env.placement_initializer.rng = np.random.default_rng(seed)
     obs = env.reset()
-    cam = env.sim.model.camera_name2id(IN_HAND)
-    if env.sim.model.cam_fovy[cam] != env.equi_fovy:
-        env.sim.model.cam_fovy[cam] = env.equi_fovy
+    model = env.sim.model
+    cam = model.camera_name2id(IN_HAND)
+    if model.cam_fovy[cam] != env.equi_fovy or np.any(model.cam_pos[cam] != env.equi_in_hand_pos):
+        model.cam_fovy[cam] = env.equi_fovy
+        model.cam_pos[cam] = env.equi_in_hand_pos
+        env.sim.forward()  # the camera's world pose follows the model's
         obs = env._get_observations(force_update=True)
     return obs
 

@@ -40,7 +40,8 @@ def wilson_95(k, n):
 
 
 def env_settings(meta, args):
-    """Task, image size and field of view: the training file's, else the options'."""
+    """Task, image size, field of view and eye-in-hand position: the training file's, else the
+    options'."""
     trained = meta.get("trained_on") or {}
     kwargs = (trained.get("env_args") or {}).get("env_kwargs") or {}
     import common
@@ -53,16 +54,17 @@ def env_settings(meta, args):
     if size != meta["image_size"]:
         raise SystemExit(f"the file's cameras are {size} px but the policy takes {meta['image_size']} px")
     fovy = (kwargs.get("camera_fovy") or {}).get(common.IN_HAND, args.fovy or common.DEFAULT_FOVY)
-    return task, size, fovy
+    pos = (kwargs.get("camera_pos") or {}).get(common.IN_HAND, common.DEFAULT_IN_HAND_POS)
+    return task, size, fovy, tuple(pos)
 
 
 def run_episodes(job):
     """Episodes `seeds` against the server; frames of the first if `record`."""
-    host, port, task, size, fovy, seeds, max_steps, record = job
+    host, port, task, size, fovy, in_hand_pos, seeds, max_steps, record = job
     import common
     from openpi_client.websocket_client_policy import WebsocketClientPolicy
 
-    env = common.make_env(task, size, fovy, horizon=max_steps)
+    env = common.make_env(task, size, fovy, horizon=max_steps, in_hand_pos=in_hand_pos)
     client = WebsocketClientPolicy(host=host, port=port)
     meta = client.get_server_metadata()
     n_obs = meta["n_obs_steps"]
@@ -140,11 +142,15 @@ def main():
     from openpi_client.websocket_client_policy import WebsocketClientPolicy
 
     meta = WebsocketClientPolicy(host=a.host, port=a.port).get_server_metadata()
-    task, size, fovy = env_settings(meta, a)
+    task, size, fovy, in_hand_pos = env_settings(meta, a)
     os.makedirs(a.out, exist_ok=True)
     seeds = [EVAL_SEED_OFFSET + a.seed + k for k in range(a.episodes)]
     parts = [seeds[w :: a.workers] for w in range(a.workers)]
-    jobs = [(a.host, a.port, task, size, fovy, part, a.max_steps, w == 0) for w, part in enumerate(parts) if part]
+    jobs = [
+        (a.host, a.port, task, size, fovy, in_hand_pos, part, a.max_steps, w == 0)
+        for w, part in enumerate(parts)
+        if part
+    ]
     start = time.time()
     if len(jobs) == 1:
         results = run_episodes(jobs[0])
@@ -171,6 +177,7 @@ def main():
         "trained_on": (meta.get("trained_on") or {}).get("path"),
         "image_size": size,
         "eye_in_hand_fovy": fovy,
+        "eye_in_hand_pos": list(in_hand_pos),
         "episodes": n,
         "successes": k,
         "success_rate": k / max(n, 1),

@@ -50,8 +50,9 @@ def episode(env, task, seed, max_steps):
 _worker = {}
 
 
-def _init_worker(task, image_size, fovy, max_steps):
-    _worker.update(env=common.make_env(task, image_size, fovy), task=task, max_steps=max_steps)
+def _init_worker(task, image_size, fovy, in_hand_pos, max_steps):
+    env = common.make_env(task, image_size, fovy, in_hand_pos=in_hand_pos)
+    _worker.update(env=env, task=task, max_steps=max_steps)
 
 
 def _run_seed(seed):
@@ -65,7 +66,7 @@ def _env_args(_):
 def episodes(a):
     """(env_args JSON, an iterator of (seed, success, steps, actions, states, rewards)) over
     the seeds from `a.seed` on, in seed order, run by `a.workers` processes."""
-    init = (a.task, a.image_size, a.fovy, a.max_steps)
+    init = (a.task, a.image_size, a.fovy, a.in_hand_pos, a.max_steps)
     if a.workers <= 1:
         _init_worker(*init)
         seeds = iter(range(a.seed, 2**31))
@@ -92,6 +93,14 @@ def main():
     p.add_argument("--demos", type=int, default=100)
     p.add_argument("--image-size", type=int, default=84)
     p.add_argument("--fovy", type=float, default=common.DEFAULT_FOVY, help="eye-in-hand field of view (degrees)")
+    p.add_argument(
+        "--in-hand-pos",
+        type=float,
+        nargs=3,
+        default=common.DEFAULT_IN_HAND_POS,
+        metavar=("X", "Y", "Z"),
+        help="eye-in-hand camera position in the hand's frame (robosuite's: 0.05 0 0; on the gripper's axis: 0 0 0)",
+    )
     p.add_argument("--seed", type=int, default=0, help="first episode seed")
     p.add_argument("--max-steps", type=int, default=300)
     p.add_argument("--workers", type=int, default=1, help="processes, each with its own environment")

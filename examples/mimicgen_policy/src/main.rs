@@ -239,8 +239,9 @@ struct Options {
     /// Evaluate every this many steps (0: only at the end).
     #[arg(long)]
     eval_every: Option<usize>,
-    /// Stop training after this many evaluations in a row without a new best success rate
-    /// (0: train for --steps, which stays the learning-rate schedule's length).
+    /// Stop training after this many evaluations in a row without a new best success rate,
+    /// counted from the first success (0: train for --steps, which stays the learning-rate
+    /// schedule's length).
     #[arg(long)]
     patience: Option<usize>,
     /// U-Net widths, e.g. 64,128,256.

@@ -160,14 +160,15 @@ fn read_evals(dir: &Path) -> Vec<EvalPoint> {
 }
 
 /// Whether the last `patience` evaluations (success counts in step order) all failed to beat
-/// the best before them; never with `patience` 0.
+/// the best before them; never with `patience` 0, nor before the first success (a policy that
+/// has not started to succeed has not stopped rising: it trains on, up to `--steps`).
 pub fn stalled(successes: &[usize], patience: usize) -> bool {
     if patience == 0 || successes.len() <= patience {
         return false;
     }
     let (before, last) = successes.split_at(successes.len() - patience);
     let best = before.iter().max().copied().unwrap_or(0);
-    last.iter().all(|&s| s <= best)
+    best > 0 && last.iter().all(|&s| s <= best)
 }
 
 /// Refuses a folder that already holds a run of another configuration, then writes
@@ -478,5 +479,7 @@ mod tests {
         assert!(!stalled(&[10, 20, 19, 21], 2), "21 beats the best before it");
         assert!(!stalled(&[10, 20, 20], 2), "the first evaluation has nothing to beat");
         assert!(stalled(&[30, 10, 5], 2));
+        assert!(!stalled(&[0, 0, 0, 0, 0], 2), "no success yet: not stalled");
+        assert!(stalled(&[0, 2, 1, 2], 2), "the first success starts the count");
     }
 }

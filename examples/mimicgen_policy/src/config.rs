@@ -195,6 +195,20 @@ pub enum Preset {
     Paper,
 }
 
+impl Preset {
+    /// The peak learning rate for an encoder. The paper's preset uses Diffusion Policy's 1e-4
+    /// for every encoder. The CPU preset's short budget uses 1e-3 for the equivariant encoder
+    /// (5e-4 and 2e-3 both did worse at 4000 steps). The torchvision ResNet encoders (`cnn`,
+    /// `pretrain`, `pretrain-fa`) keep Diffusion Policy's 1e-4: the CNN learns nothing at 1e-3 in
+    /// 4000 steps, but does learn at 1e-4 (docs/experiments.md).
+    pub fn lr(self, encoder: EncoderKind) -> f64 {
+        match (self, encoder) {
+            (Self::Cpu, EncoderKind::Equi) => 1e-3,
+            _ => 1e-4,
+        }
+    }
+}
+
 /// The CPU preset's eye-in-hand field of view: the 40 centre pixels of a 44-pixel render at 90
 /// degrees, `2 atan(40 / 44)`, rendered at 40 pixels (the same focal length, no crop).
 ///
@@ -336,6 +350,13 @@ impl RunConfig {
         }
     }
 
+    /// Sets the image encoder and the preset's learning rate for it ([`Preset::lr`]); an
+    /// explicit `--lr` is applied after it.
+    pub fn set_encoder(&mut self, encoder: EncoderKind) {
+        self.encoder = encoder;
+        self.lr = self.preset.lr(encoder);
+    }
+
     /// The preset's values for the default study choice (relative trajectory, C8 equivariant
     /// encoder, eye-in-hand only) on Stack D1.
     pub fn preset(preset: Preset) -> Self {
@@ -370,7 +391,7 @@ impl RunConfig {
                 data_parallel: 2,
                 noise_samples: 1,
                 steps: 4000,
-                lr: 1e-3,
+                lr: Preset::Cpu.lr(EncoderKind::Equi),
                 warmup_steps: 100,
                 eval_every: 1000,
                 patience: 0,
@@ -400,7 +421,7 @@ impl RunConfig {
                 data_parallel: 1,
                 noise_samples: 1,
                 steps: 50_000,
-                lr: 1e-4,
+                lr: Preset::Paper.lr(EncoderKind::Equi),
                 warmup_steps: 500,
                 eval_every: 5_000,
                 prediction: PredictionKind::Epsilon,
@@ -573,6 +594,15 @@ mod tests {
         assert_eq!((cpu.equi_activation, p.equi_activation), (Activation::Elu, Activation::Relu));
         assert_eq!((cpu.data_parallel, p.data_parallel), (2, 1));
         assert_eq!((cpu.noise_samples, p.noise_samples), (1, 1));
+        assert_eq!((cpu.lr, p.lr), (1e-3, 1e-4));
+        for encoder in [EncoderKind::Cnn, EncoderKind::Pretrain, EncoderKind::PretrainFa] {
+            let (mut c, mut q) = (cpu.clone(), p.clone());
+            c.set_encoder(encoder);
+            q.set_encoder(encoder);
+            assert_eq!((c.encoder, c.lr, q.lr), (encoder, 1e-4, 1e-4), "{encoder:?}");
+            c.set_encoder(EncoderKind::Equi);
+            assert_eq!(c, cpu, "back to the equivariant encoder, back to the preset");
+        }
         // A preset is hyper-parameters: the backend stays flex unless `--device` names another
         // (wgpu without a GPU is lavapipe, far slower than flex on the same cores).
         assert_eq!((cpu.device, p.device), (DeviceKind::Flex, DeviceKind::Flex));

@@ -288,13 +288,15 @@ impl Options {
         if let Some(a) = self.actions {
             c.set_actions(a);
         }
+        if let Some(e) = self.encoder {
+            c.set_encoder(e);
+        }
         macro_rules! set {
             ($($f:ident),*) => { $( if let Some(v) = self.$f.clone() { c.$f = v; } )* };
         }
         set!(
             demos,
             seed,
-            encoder,
             observation,
             proprio,
             fov_deg,
@@ -525,7 +527,7 @@ fn main_result(cli: Cli) -> Result<()> {
         Command::Experts { episodes } => experts(episodes),
         Command::Sweep { opts, methods, seeds, out } => {
             let base = opts.config()?;
-            mimicgen_policy::sweep::sweep(&base, &methods, seeds, &out)?;
+            mimicgen_policy::sweep::sweep(&base, &methods, opts.lr, seeds, &out)?;
         }
     }
     Ok(())
@@ -698,8 +700,26 @@ mod tests {
         let e = config(&["--actions", "abs", "--proprio", "gripper-relative"]).unwrap_err();
         assert!(e.to_string().contains("--proprio world"), "{e}");
         let base = RunConfig::preset(Preset::Cpu);
-        let proprio = |m| mimicgen_policy::sweep::method_config(&base, m).unwrap().proprio;
+        let proprio = |m| mimicgen_policy::sweep::method_config(&base, m, None).unwrap().proprio;
         assert_eq!(proprio("abs:cnn"), ProprioKind::World);
         assert_eq!(proprio("rel:cnn"), ProprioKind::GripperRelative);
+    }
+
+    #[test]
+    fn each_encoder_takes_its_learning_rate_unless_lr_is_given() {
+        let config = |args: &[&str]| {
+            let cli = Cli::parse_from([&["mimicgen_policy", "train"], args].concat());
+            let Some(Command::Train(a)) = cli.command else { panic!("train expected") };
+            a.opts.config().unwrap().lr
+        };
+        assert_eq!(config(&[]), 1e-3);
+        assert_eq!(config(&["--encoder", "cnn"]), 1e-4);
+        assert_eq!(config(&["--encoder", "cnn", "--lr", "3e-4"]), 3e-4);
+        assert_eq!(config(&["--lr", "3e-4", "--encoder", "equi"]), 3e-4);
+        assert_eq!(config(&["--preset", "paper", "--encoder", "equi"]), 1e-4);
+        let base = RunConfig::preset(Preset::Cpu);
+        let lr = |m, given| mimicgen_policy::sweep::method_config(&base, m, given).unwrap().lr;
+        assert_eq!((lr("rel:cnn", None), lr("rel:equi", None)), (1e-4, 1e-3));
+        assert_eq!((lr("rel:cnn", Some(5e-4)), lr("rel:equi-c4", Some(5e-4))), (5e-4, 5e-4));
     }
 }

@@ -21,9 +21,10 @@ use crate::report::write_atomic;
 use crate::sim::{Level, TaskKind};
 
 /// Parses a sweep method `ACTIONS:ENCODER[-cN][:OBSERVATION]` into `base` with those choices
-/// (`abs` with world-frame proprioception, see [`RunConfig::set_actions`]; `-cN` sets the group
-/// of `equi` and `pretrain-fa`, e.g. `rel:equi-c4`).
-pub fn method_config(base: &RunConfig, method: &str) -> Result<RunConfig> {
+/// (`abs` with world-frame proprioception, see [`RunConfig::set_actions`]; the encoder with the
+/// preset's learning rate for it, see [`RunConfig::set_encoder`], or `lr` for every method when
+/// given; `-cN` sets the group of `equi` and `pretrain-fa`, e.g. `rel:equi-c4`).
+pub fn method_config(base: &RunConfig, method: &str, lr: Option<f64>) -> Result<RunConfig> {
     let parts: Vec<&str> = method.split(':').collect();
     let bad = |what: &str, v: &str| {
         Error::Invalid(format!("sweep method '{method}': unknown {what} '{v}'"))
@@ -43,7 +44,10 @@ pub fn method_config(base: &RunConfig, method: &str) -> Result<RunConfig> {
         }
         _ => (parts[1], None),
     };
-    c.encoder = EncoderKind::from_str(encoder, true).map_err(|_| bad("encoder", encoder))?;
+    c.set_encoder(EncoderKind::from_str(encoder, true).map_err(|_| bad("encoder", encoder))?);
+    if let Some(lr) = lr {
+        c.lr = lr;
+    }
     if let Some(n) = group {
         if !matches!(c.encoder, EncoderKind::Equi | EncoderKind::PretrainFa) {
             return Err(bad("group for this encoder", parts[1]));
@@ -57,10 +61,17 @@ pub fn method_config(base: &RunConfig, method: &str) -> Result<RunConfig> {
     Ok(c)
 }
 
-/// Runs every method over `seeds` seeds (see the module docs).
-pub fn sweep(base: &RunConfig, methods: &[String], seeds: u64, out: &Path) -> Result<()> {
+/// Runs every method over `seeds` seeds (see the module docs), each at the preset's learning
+/// rate for its encoder or at `lr` when given.
+pub fn sweep(
+    base: &RunConfig,
+    methods: &[String],
+    lr: Option<f64>,
+    seeds: u64,
+    out: &Path,
+) -> Result<()> {
     let configs: Vec<RunConfig> =
-        methods.iter().map(|m| method_config(base, m)).collect::<Result<_>>()?;
+        methods.iter().map(|m| method_config(base, m, lr)).collect::<Result<_>>()?;
     std::fs::create_dir_all(out).map_err(|source| Error::Io { path: out.into(), source })?;
     let mut elsewhere = 0;
     for seed in 0..seeds {
@@ -275,21 +286,21 @@ mod tests {
     #[test]
     fn methods_parse_with_their_group_and_reject_what_they_cannot_be() {
         let base = RunConfig::preset(Preset::Cpu);
-        let c = method_config(&base, "rel:equi-c4").unwrap();
+        let c = method_config(&base, "rel:equi-c4", None).unwrap();
         assert_eq!(
             (c.encoder, c.group_order, c.method().as_str()),
             (EncoderKind::Equi, 4, "rel-equi-c4-in-hand")
         );
-        let c = method_config(&base, "abs:pretrain-fa-c2:in-hand").unwrap();
+        let c = method_config(&base, "abs:pretrain-fa-c2:in-hand", None).unwrap();
         assert_eq!((c.encoder, c.group_order), (EncoderKind::PretrainFa, 2));
-        assert_eq!(method_config(&base, "rel:cnn").unwrap().group_order, base.group_order);
+        assert_eq!(method_config(&base, "rel:cnn", None).unwrap().group_order, base.group_order);
         for (m, says) in [
             ("rel:cnn-c4", "group for this encoder"),
             ("rel:resnet", "encoder 'resnet'"),
             ("sideways:cnn", "action representation 'sideways'"),
             ("rel", "expected ACTIONS:ENCODER"),
         ] {
-            let e = method_config(&base, m).unwrap_err().to_string();
+            let e = method_config(&base, m, None).unwrap_err().to_string();
             assert!(e.contains(says), "{m}: {e}");
         }
     }
@@ -297,7 +308,7 @@ mod tests {
     #[test]
     fn paper_figures_only_where_the_paper_has_them() {
         let base = RunConfig::preset(Preset::Cpu);
-        let p = |m| paper_success(&method_config(&base, m).unwrap());
+        let p = |m| paper_success(&method_config(&base, m, None).unwrap());
         assert_eq!(
             (p("rel:cnn"), p("rel:equi"), p("rel:pretrain-fa")),
             (Some(98.0), Some(99.3), Some(100.0))

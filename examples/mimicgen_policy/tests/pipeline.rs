@@ -255,11 +255,12 @@ fn a_dataset_file_trains_with_offline_metrics_and_generate_never_overwrites() {
 }
 
 #[test]
-fn patience_stops_a_run_whose_success_stops_rising_and_the_stop_survives_a_rerun() {
+fn patience_waits_for_the_first_success_and_a_rerun_trains_no_more() {
     let dir = tmp("patience");
     let out = dir.to_str().unwrap();
-    // 2 demos and at most 2 steps between evaluations: lift succeeds in none of the episodes,
-    // so the evaluation at step 4 does not beat step 2's and patience 1 stops there.
+    // 2 demos and 2 steps between evaluations: lift succeeds in none of the episodes, so no
+    // evaluation beats the one before it, but a policy that has not yet succeeded has not
+    // stopped rising: patience 1 lets it train to --steps (the stop itself: `stalled`'s tests).
     let args = [
         "run",
         "--quiet",
@@ -293,13 +294,15 @@ fn patience_stops_a_run_whose_success_stops_rising_and_the_stop_survives_a_rerun
     };
     let o = bin(&args);
     assert!(o.status.success(), "run failed: {}", stderr(&o));
-    assert_eq!(steps_and_evals(), (4, vec![2, 4], 0));
+    assert_eq!(steps_and_evals(), (8, vec![2, 4, 6, 8], 0));
     let metrics = std::fs::read_to_string(dir.join("metrics.jsonl")).unwrap();
-    assert_eq!(metrics.lines().count(), 4, "no step after the stop");
-    // Run again in the same folder: it resumes at step 4, already stalled, and trains no more.
+    assert_eq!(metrics.lines().count(), 8);
+    // Run again in the same folder: it resumes at its last step and trains no more.
     let o = bin(&args);
     assert!(o.status.success(), "rerun failed: {}", stderr(&o));
-    assert_eq!(steps_and_evals(), (4, vec![2, 4], 0));
+    assert_eq!(steps_and_evals(), (8, vec![2, 4, 6, 8], 0));
+    let metrics = std::fs::read_to_string(dir.join("metrics.jsonl")).unwrap();
+    assert_eq!(metrics.lines().count(), 8, "no step after the end");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -352,7 +355,7 @@ fn a_sweep_writes_its_table_and_chart_and_resumes_without_rerunning() {
     assert!(
         !o.status.success()
             && e.contains("rel-cnn-in-hand/seed-0 holds a run of another configuration")
-            && e.contains("lr 0.001 against 0.0005"),
+            && e.contains("lr 0.0001 against 0.0005"),
         "{e}"
     );
     assert_eq!(std::fs::metadata(&summary).unwrap().modified().unwrap(), stamp);

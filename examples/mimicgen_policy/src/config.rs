@@ -295,9 +295,9 @@ pub struct RunConfig {
     pub warmup_steps: usize,
     /// Evaluate (closed loop) every this many steps as well as at the end (0: only the end).
     pub eval_every: usize,
-    /// Early stopping: training ends after this many evaluations in a row without a success
-    /// rate above the best before them (0: train for `steps`). `steps` stays the length of the
-    /// learning-rate schedule.
+    /// Early stopping: once the policy has succeeded, training ends after this many
+    /// evaluations in a row without a success rate above the best before them (0: train for
+    /// `steps`). `steps` stays the length of the learning-rate schedule.
     #[serde(default)]
     pub patience: usize,
     /// Evaluation episodes.

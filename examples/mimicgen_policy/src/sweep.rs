@@ -4,7 +4,8 @@
 //! and `table.md` and `success.png` are rewritten after every cell.
 //!
 //! With `--patience P` a cell trains until its success rate stops rising (evaluated every
-//! `--eval-every` steps, stopped after P evaluations without a new best, at most `--steps`);
+//! `--eval-every` steps, stopped after P evaluations without a new best counted from its first
+//! success, at most `--steps`);
 //! the table gives each method's best evaluation, as the paper reports the best of its
 //! evaluations, and the success at the largest step every finished cell reached.
 

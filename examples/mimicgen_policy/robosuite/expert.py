@@ -4,6 +4,12 @@ It grasps cube A (the red one) from above with the gripper turned to the cube's 
 lifts it, and for Stack carries it over cube B, lowers it and lets go. Every action is an
 absolute world-frame goal [pos, axis-angle, gripper] of the grip site, moved toward the phase's
 waypoint by at most `speed` metres per step, so the arm follows a smooth path.
+
+A perturbed expert (`perturb` > 0) executes its position plus a slowly varying random offset
+(each horizontal axis an AR(1) process with standard deviation `perturb` metres and a 10-step
+correlation time), while the clean action is what a demonstration records (DART, Laskey et al.
+2017): the demonstrations then show the gripper off the expert's path and the action that
+brings it back, the states a learned policy drifts into.
 """
 
 import numpy as np
@@ -23,9 +29,10 @@ def _wrap_quarter(a):
 
 
 class Expert:
-    def __init__(self, env, task, rng, speed=0.015, noise=0.002):
+    def __init__(self, env, task, rng, speed=0.015, noise=0.002, perturb=0.0):
         self.env, self.task, self.rng = env, task, rng
-        self.speed, self.noise = speed, noise
+        self.speed, self.noise, self.perturb = speed, noise, perturb
+        self.offset = np.zeros(3)
         site = env.robots[0].eef_site_id["right"]
         self.site = site
         self.pos = np.array(env.sim.data.site_xpos[site])
@@ -33,7 +40,7 @@ class Expert:
         self.rot = self.rot0
         self.gripper = -1.0
         self.phase, self.wait = 0, 0
-        self.offset = None
+        self.carry = None
         self.top = None
 
     def _site_pos(self):
@@ -43,10 +50,11 @@ class Expert:
         d = target - self.pos
         n = np.linalg.norm(d)
         self.pos = target.copy() if n <= self.speed else self.pos + d * (self.speed / n)
-        return n <= self.speed and np.linalg.norm(target - self._site_pos()) < 0.006
+        return n <= self.speed and np.linalg.norm(target + self.offset - self._site_pos()) < 0.006
 
     def act(self, obs):
-        """The next action, from the current observation (with the cubes' poses)."""
+        """The next action, from the current observation (with the cubes' poses): the pair
+        (action to execute, action to record), equal for an unperturbed expert."""
         a = np.array(obs["cubeA_pos"])
         if self.top is None:
             self.top = a[2] + 0.10
@@ -67,17 +75,17 @@ class Expert:
                 self.phase, self.wait = 3, 0
         elif self.phase == 3:  # lift
             if self._toward(np.array([self.pos[0], self.pos[1], top])):
-                self.offset = self._site_pos() - a
+                self.carry = self._site_pos() - a
                 self.phase = 4 if self.task == "stack" else 7
         elif self.phase == 4:  # over cube B
             b = np.array(obs["cubeB_pos"])
-            over = b + self.offset
+            over = b + self.carry
             if self._toward(np.array([over[0], over[1], top])):
                 self.phase = 5
         elif self.phase == 5:  # lower onto cube B
             b = np.array(obs["cubeB_pos"])
-            place = b + self.offset
-            place[2] = b[2] + CUBE_B_HALF + CUBE_A_HALF + self.offset[2] + 0.008
+            place = b + self.carry
+            place[2] = b[2] + CUBE_B_HALF + CUBE_A_HALF + self.carry[2] + 0.008
             if self._toward(place):
                 self.phase = 6
         elif self.phase == 6:  # let go
@@ -89,4 +97,12 @@ class Expert:
             self._toward(self.pos)
         jitter = self.rng.normal(0.0, self.noise, 3) if self.noise > 0 else 0.0
         aa = Rotation.from_matrix(self.rot).as_rotvec()
-        return np.concatenate([self.pos + jitter, aa, [self.gripper]])
+        clean = np.concatenate([self.pos + jitter, aa, [self.gripper]])
+        if self.perturb <= 0:
+            return clean, clean
+        a = np.exp(-1 / 10)  # 10-step correlation time
+        step = self.rng.normal(0.0, self.perturb * np.sqrt(1 - a * a), 2)
+        self.offset[:2] = a * self.offset[:2] + step
+        executed = clean.copy()
+        executed[:3] += self.offset
+        return executed, clean

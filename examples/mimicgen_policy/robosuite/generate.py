@@ -7,7 +7,9 @@ observations hold both cameras, the gripper pose (robot0_eef_quat xyzw) and fing
 `mask/train` and `mask/valid` split the demos 90/10. Only successful episodes are kept; the
 expert's success rate over the seeds it tried goes into `data.attrs["expert"]` and onto stdout.
 With `--workers N` the seeds run in N processes, each with its own environment, and the file keeps
-the first successful seeds from `--seed` on, in seed order. robosuite carries some state across
+the first successful seeds from `--seed` on, in seed order. With `--perturb SIGMA` the expert
+executes its positions off the recorded ones by a random walk of standard deviation SIGMA
+metres (DART), so the demonstrations show how to return to the expert's path. robosuite carries some state across
 the soft resets of one environment, so a seed's episode can differ slightly (a step or a
 millimetre) between runs with different worker counts.
 """
@@ -29,17 +31,17 @@ from expert import Expert  # noqa: E402
 IMAGE_KEYS = (common.IN_HAND + "_image", common.EXTERNAL + "_image")
 
 
-def episode(env, task, seed, max_steps):
-    """One expert episode: (success, per-step observations, actions, states, rewards)."""
+def episode(env, task, seed, max_steps, perturb):
+    """One expert episode: (success, per-step observations, recorded actions, states, rewards)."""
     obs = common.reset(env, seed)
-    expert = Expert(env, task, np.random.default_rng(seed))
+    expert = Expert(env, task, np.random.default_rng(seed), perturb=perturb)
     steps, actions, states, rewards = [], [], [], []
     for _ in range(max_steps):
         steps.append(common.policy_obs(obs))
         states.append(env.sim.get_state().flatten())
-        action = expert.act(obs)
-        actions.append(action)
-        obs, reward, _, _ = env.step(action)
+        executed, recorded = expert.act(obs)
+        actions.append(recorded)
+        obs, reward, _, _ = env.step(executed)
         success = bool(env._check_success())
         rewards.append(float(success))
         if success and expert.phase == 7:
@@ -50,13 +52,14 @@ def episode(env, task, seed, max_steps):
 _worker = {}
 
 
-def _init_worker(task, image_size, fovy, in_hand_pos, max_steps):
+def _init_worker(task, image_size, fovy, in_hand_pos, max_steps, perturb):
     env = common.make_env(task, image_size, fovy, in_hand_pos=in_hand_pos)
-    _worker.update(env=env, task=task, max_steps=max_steps)
+    _worker.update(env=env, task=task, max_steps=max_steps, perturb=perturb)
 
 
 def _run_seed(seed):
-    return (seed,) + episode(_worker["env"], _worker["task"], seed, _worker["max_steps"])
+    w = _worker
+    return (seed,) + episode(w["env"], w["task"], seed, w["max_steps"], w["perturb"])
 
 
 def _env_args(_):
@@ -66,7 +69,7 @@ def _env_args(_):
 def episodes(a):
     """(env_args JSON, an iterator of (seed, success, steps, actions, states, rewards)) over
     the seeds from `a.seed` on, in seed order, run by `a.workers` processes."""
-    init = (a.task, a.image_size, a.fovy, a.in_hand_pos, a.max_steps)
+    init = (a.task, a.image_size, a.fovy, a.in_hand_pos, a.max_steps, a.perturb)
     if a.workers <= 1:
         _init_worker(*init)
         seeds = iter(range(a.seed, 2**31))
@@ -103,6 +106,12 @@ def main():
     )
     p.add_argument("--seed", type=int, default=0, help="first episode seed")
     p.add_argument("--max-steps", type=int, default=300)
+    p.add_argument(
+        "--perturb",
+        type=float,
+        default=0.0,
+        help="DART: executed positions off the recorded ones by a random walk of this standard deviation (m)",
+    )
     p.add_argument("--workers", type=int, default=1, help="processes, each with its own environment")
     p.add_argument("--output", required=True)
     a = p.parse_args()
@@ -144,7 +153,13 @@ def main():
         data.attrs["total"] = total
         runs.close()
         data.attrs["env_args"] = env_args
-        expert = {"tried": tried, "succeeded": kept, "success_rate": kept / tried, "seconds": time.time() - start}
+        expert = {
+            "tried": tried,
+            "succeeded": kept,
+            "success_rate": kept / tried,
+            "seconds": time.time() - start,
+            "perturb": a.perturb,
+        }
         data.attrs["expert"] = json.dumps(expert)
         names = [f"demo_{i}" for i in range(kept)]
         n_valid = max(1, kept // 10) if kept > 1 else 0

@@ -5,7 +5,8 @@
 Runs seeded episodes of the task the policy was trained on (read from the server's metadata:
 the demonstration file's env_args give the task, cameras and eye-in-hand field of view), with
 actions from the server through openpi-client's WebsocketClientPolicy: one request per action
-chunk, each chunk's absolute [pos, axis-angle, gripper] actions executed as they are. An
+chunk, each chunk's absolute [pos, axis-angle, gripper] actions executed as they are, its
+diffusion noise seeded from the episode's seed and the chunk's index. An
 episode succeeds when robosuite's own success check passes. Writes summary.json, summary.md
 (success, the episodes that grasped and lifted the cube to pick, lengths, latency),
 rollout.gif (episode 0: eye-in-hand and agentview side by side) and failure.gif (the first
@@ -89,6 +90,9 @@ def run_episodes(job):
                 else:
                     request = {k: np.stack([h[k] for h in history]) for k in keys}
                 request["__episode_start__"] = t == 0
+                # The chunk's diffusion noise from the episode's seed and the call's index, so an
+                # evaluation repeats whatever other clients the server is answering.
+                request[meta["noise_seed_key"]] = seed * 1000 + len(calls)
                 start = time.perf_counter()
                 reply = client.infer(request)
                 calls.append((1e3 * (time.perf_counter() - start), reply["server_timing"]["infer_ms"]))

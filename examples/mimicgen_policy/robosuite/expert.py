@@ -100,9 +100,9 @@ class Expert:
         clean = np.concatenate([self.pos + jitter, aa, [self.gripper]])
         if self.perturb <= 0:
             return clean, clean
-        a = np.exp(-1 / 10)  # 10-step correlation time
-        step = self.rng.normal(0.0, self.perturb * np.sqrt(1 - a * a), 2)
-        self.offset[:2] = a * self.offset[:2] + step
+        decay = np.exp(-1 / 10)  # 10-step correlation time
+        step = self.rng.normal(0.0, self.perturb * np.sqrt(1 - decay * decay), 2)
+        self.offset[:2] = decay * self.offset[:2] + step
         executed = clean.copy()
         executed[:3] += self.offset
         return executed, clean

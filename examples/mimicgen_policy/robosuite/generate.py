@@ -7,11 +7,11 @@ observations hold both cameras, the gripper pose (robot0_eef_quat xyzw) and fing
 `mask/train` and `mask/valid` split the demos 90/10. Only successful episodes are kept; the
 expert's success rate over the seeds it tried goes into `data.attrs["expert"]` and onto stdout.
 With `--workers N` the seeds run in N processes, each with its own environment, and the file keeps
-the first successful seeds from `--seed` on, in seed order. With `--perturb SIGMA` the expert
-executes its positions off the recorded ones by a random walk of standard deviation SIGMA
-metres (DART), so the demonstrations show how to return to the expert's path. robosuite carries some state across
+the first successful seeds from `--seed` on, in seed order. robosuite carries some state across
 the soft resets of one environment, so a seed's episode can differ slightly (a step or a
-millimetre) between runs with different worker counts.
+millimetre) between runs with different worker counts. With `--perturb SIGMA` the expert
+executes its positions off the recorded ones by a random walk of standard deviation SIGMA
+metres (DART), so the demonstrations show how to return to the expert's path.
 """
 
 import argparse

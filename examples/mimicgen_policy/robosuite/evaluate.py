@@ -8,7 +8,9 @@ actions from the server through openpi-client's WebsocketClientPolicy: one reque
 chunk, each chunk's absolute [pos, axis-angle, gripper] actions executed as they are, its
 diffusion noise seeded from the episode's seed and the chunk's index. An
 episode succeeds when robosuite's own success check passes. Writes summary.json, summary.md
-(success, the episodes that grasped and lifted the cube to pick, lengths, latency),
+(success, the episodes that grasped and lifted the cube to pick, lengths, latency; for Stack,
+how close the lifted cube came to the cube to stack on and how often the gripper let go of
+it),
 rollout.gif (episode 0: eye-in-hand and agentview side by side) and failure.gif (the first
 failed episode of the first client process) into --out.
 """
@@ -76,6 +78,7 @@ def run_episodes(job):
         chunk, calls, frames = [], [], []
         success, steps, env_seconds = False, 0, 0.0
         grasped = lifted = False
+        held, closest, drops = False, None, 0
         for t in range(max_steps):
             o = common.policy_obs(obs)
             if record:
@@ -103,13 +106,19 @@ def run_episodes(job):
             steps = t + 1
             g, l = stages(env)
             grasped, lifted = grasped or g, lifted or l
+            gap = place_gap(env)
+            if gap is not None and l:
+                closest = gap if closest is None else min(closest, gap)
+            drops += int(held and not g)
+            held = g and l
             if env._check_success():
                 success = True
                 break
         # Worker 0 keeps the frames of its first episode and of its first failure.
         keep = record and (i == 0 or (not success and not any(not r["success"] and r["frames"] for r in out)))
         out.append({"seed": seed, "success": success, "steps": steps, "calls": calls, "grasped": grasped,
-                    "lifted": lifted, "env_seconds": env_seconds, "frames": frames if keep else []})
+                    "lifted": lifted, "closest_cm": None if closest is None else 100 * closest,
+                    "drops": drops, "env_seconds": env_seconds, "frames": frames if keep else []})
         print(f"episode seed {seed}: {'success' if success else 'failure'} in {steps} steps", flush=True)
     return out
 
@@ -122,6 +131,15 @@ def stages(env):
     grasped = env._check_grasp(gripper=env.robots[0].gripper, object_geoms=cube)
     lifted = env.sim.data.body_xpos[body][2] > env.table_offset[2] + 0.04
     return bool(grasped), bool(lifted)
+
+
+def place_gap(env):
+    """Stack: the horizontal distance (m) from the cube to pick to the cube to stack it on;
+    None for Lift."""
+    if not hasattr(env, "cubeB"):
+        return None
+    a, b = (env.sim.data.body_xpos[env.sim.model.body_name2id(c.root_body)] for c in (env.cubeA, env.cubeB))
+    return float(np.linalg.norm(a[:2] - b[:2]))
 
 
 def save_gif(path, frames, every=2):
@@ -198,8 +216,21 @@ def main():
         "env_step_seconds_mean": sum(r["env_seconds"] for r in results) / max(env_steps, 1),
         "workers": len(jobs),
         "wall_seconds": wall,
-        "per_episode": [{k2: r[k2] for k2 in ("seed", "success", "steps", "grasped", "lifted")} for r in results],
+        "per_episode": [
+            {k2: r[k2] for k2 in ("seed", "success", "steps", "grasped", "lifted", "closest_cm", "drops")}
+            for r in results
+        ],
     }
+    # Stack's failures that lifted the cube: how near the cube to stack on it came, and whether
+    # the gripper let go of it on the way.
+    held_fail = [r for r in results if not r["success"] and r["closest_cm"] is not None]
+    if held_fail:
+        summary["lifted_failures"] = {
+            "episodes": len(held_fail),
+            "closest_cm_median": float(np.median([r["closest_cm"] for r in held_fail])),
+            "within_2cm": sum(r["closest_cm"] <= 2.0 for r in held_fail),
+            "dropped": sum(r["drops"] > 0 for r in held_fail),
+        }
     with open(os.path.join(a.out, "summary.json"), "w") as f:
         json.dump(summary, f, indent=2)
     lo, hi = summary["success_ci95"]
@@ -212,7 +243,13 @@ def main():
         f"| policy round trip (median, through openpi-client) | {summary['policy_round_trip_ms_median']:.1f} ms |\n"
         f"| server inference (median) | {summary['server_infer_ms_median']:.1f} ms |\n"
         f"| robosuite step (mean) | {1e3 * summary['env_step_seconds_mean']:.1f} ms |\n"
-        f"| trained on | {summary['trained_on']} |\n"
+        + (
+            f"| failures that lifted the cube: closest approach to the cube to stack on (median) / within 2 cm / let go of it | "
+            f"{lf['closest_cm_median']:.1f} cm over {lf['episodes']} / {lf['within_2cm']} / {lf['dropped']} |\n"
+            if (lf := summary.get("lifted_failures"))
+            else ""
+        )
+        + f"| trained on | {summary['trained_on']} |\n"
         f"| wall time | {wall:.1f} s ({len(jobs)} client process(es)) |\n\n![rollout](rollout.gif)\n"
         + (f"\nA failure (seed {failure['seed']}): ![failure](failure.gif)\n" if failure else "")
     )

@@ -9,7 +9,9 @@ A perturbed expert (`perturb` > 0) executes its position plus a slowly varying r
 (each horizontal axis an AR(1) process with standard deviation `perturb` metres and a 10-step
 correlation time), while the clean action is what a demonstration records (DART, Laskey et al.
 2017): the demonstrations then show the gripper off the expert's path and the action that
-brings it back, the states a learned policy drifts into.
+brings it back, the states a learned policy drifts into. The offset fades out (the same
+10-step time) once the expert lowers the carried cube onto cube B, so the place and the
+release happen on the expert's path.
 """
 
 import numpy as np
@@ -101,8 +103,11 @@ class Expert:
         if self.perturb <= 0:
             return clean, clean
         decay = np.exp(-1 / 10)  # 10-step correlation time
-        step = self.rng.normal(0.0, self.perturb * np.sqrt(1 - decay * decay), 2)
-        self.offset[:2] = decay * self.offset[:2] + step
+        if self.phase >= 5:  # lowering onto cube B and letting go: the offset fades out
+            self.offset[:2] *= decay
+        else:
+            step = self.rng.normal(0.0, self.perturb * np.sqrt(1 - decay * decay), 2)
+            self.offset[:2] = decay * self.offset[:2] + step
         executed = clean.copy()
         executed[:3] += self.offset
         return executed, clean

@@ -5,6 +5,7 @@ use criterion::{criterion_group, criterion_main, Criterion};
 use equi_core::se3::{ActionRepresentation, Pose};
 
 fn bench(c: &mut Criterion) {
+    equi_nn::kernels::keep_freed_memory();
     let (batch, horizon) = (64, 16);
     let pose = |i: usize| {
         let f = i as f64;

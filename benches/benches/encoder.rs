@@ -1,7 +1,7 @@
 //! The paper's C8 equivariant encoder (1.33 M parameters, 3x76x76) on the CPU backend (flex):
 //! a training step (forward + backward) at batch 64 and inference of one image, both through
 //! the equivariant modules and through the exported plain-burn form (filters expanded once).
-//! e2cnn + PyTorch 2.15 (2 threads) on the same 2-core machine: 12.8 s and 0.1-0.15 s.
+//! The `peers` bench times the same workloads against e2cnn + PyTorch in one run.
 
 use std::time::Duration;
 
@@ -10,6 +10,7 @@ use criterion::{criterion_group, criterion_main, Criterion};
 use equi_nn::encoder::{EquiResNetEncoderConfig, ImageEncoder};
 
 fn bench(c: &mut Criterion) {
+    equi_nn::kernels::keep_freed_memory();
     let dev = Device::flex();
     dev.seed(0);
     let enc = EquiResNetEncoderConfig::new().init(&dev).unwrap();

@@ -1,7 +1,6 @@
 //! The paper's Pretrain + FA encoder on the CPU backend (flex): ResNet-18 trunk (GroupNorm)
 //! over the 8 rotations of a 76x76 crop, AttentionPool2d, regular Frame Averaging.
-//! PyTorch on the same 2-core machine: 0.19 s for one observation, 11 s for a training step at
-//! batch 64 (512 trunk images).
+//! The `peers` bench times the same workloads against PyTorch in one run.
 
 use std::time::Duration;
 
@@ -10,6 +9,7 @@ use criterion::{criterion_group, criterion_main, Criterion};
 use equi_nn::encoder::{ImageEncoder, PretrainedFaEncoderConfig};
 
 fn bench(c: &mut Criterion) {
+    equi_nn::kernels::keep_freed_memory();
     let dev = Device::flex();
     dev.seed(0);
     let enc = PretrainedFaEncoderConfig::new().init(&dev).unwrap();

@@ -23,6 +23,7 @@ fn encoder_requests() -> Vec<(Representation, Representation, usize)> {
 }
 
 fn bench(c: &mut Criterion) {
+    equi_nn::kernels::keep_freed_memory();
     let cfg = BasisConfig::default();
     let reqs = encoder_requests();
     c.bench_function("encoder_bases_every_layer_uncached", |b| {

@@ -278,6 +278,7 @@ fn cpu_model() -> String {
 }
 
 fn main() {
+    equi_nn::kernels::keep_freed_memory();
     // cargo passes `--bench`; a filter argument picks one group (encoder or chunk).
     let filter = std::env::args().skip(1).find(|a| !a.starts_with('-'));
     let (Some(python), Some(scripts)) =

@@ -15,6 +15,7 @@ use mimicgen_policy::dataset::sampler::proprio_dim;
 use mimicgen_policy::policy::untrained;
 
 fn bench(c: &mut Criterion) {
+    equi_nn::kernels::keep_freed_memory();
     let config = RunConfig::preset(Preset::Cpu);
     let dev = Device::flex().autodiff();
     dev.seed(0);

@@ -11,6 +11,7 @@ use mimicgen_policy::render::{render_in_hand, CameraConfig, Scratch};
 use mimicgen_policy::sim::{EnvConfig, Level, Task, TaskKind, VecEnv};
 
 fn bench(c: &mut Criterion) {
+    equi_nn::kernels::keep_freed_memory();
     let task = Task { kind: TaskKind::Stack, level: Level::D1 };
     let config = EnvConfig::new(task, 84);
     let fresh = || {

@@ -1,7 +1,7 @@
 //! Sampling one action chunk (batch 1, horizon 16, 10-D actions) with the paper's two U-Nets:
 //! down_dims [512, 1024, 2048] with a 2066-D condition (Equi Enc; 307 M parameters in PyTorch)
 //! and [256, 512, 1024] with 530 (pretrained encoders), DDPM-100 and DDIM-16.
-//! PyTorch on the same 2-core machine: 10.1 s and 2.9 s for DDPM-100.
+//! The `peers` bench times the paper-size chunk against PyTorch in one run.
 //!
 //! `prepared`: [`ConditionalUnet1d::prepare`] once per chunk (weights laid out once, FiLM's
 //! global half computed once, its step half tabulated), as `DiffusionPolicy` samples.
@@ -15,6 +15,7 @@ use diffusion::scheduler::{DdimSchedulerConfig, DdpmSchedulerConfig};
 use diffusion::unet::ConditionalUnet1dConfig;
 
 fn bench(c: &mut Criterion) {
+    equi_nn::kernels::keep_freed_memory();
     let dev = Device::flex();
     let mut g = c.benchmark_group("unet_sampling_batch1");
     g.sample_size(10).measurement_time(Duration::from_secs(20));

@@ -7,6 +7,8 @@
 //!   forward without im2col's full copy.
 //! - [`group_norm`](mod@group_norm): GroupNorm forward and backward in one pass each.
 //! - [`elu`](mod@elu): ELU as one pass, differentiated by [`slope_op`].
+//! - [`heap`]: [`keep_freed_memory`], the allocator setting that keeps tensor buffers off
+//!   fresh pages; a program calls it once at start.
 
 use burn::backend::tensor::FloatTensor;
 use burn::backend::Backend;
@@ -15,6 +17,7 @@ use burn::tensor::Device;
 pub mod conv2d;
 pub mod elu;
 pub mod group_norm;
+pub mod heap;
 pub mod slope;
 pub mod tiled_conv;
 
@@ -24,6 +27,7 @@ pub(crate) mod testing;
 pub use conv2d::{conv2d, forward_conv2d};
 pub use elu::elu;
 pub use group_norm::group_norm;
+pub use heap::keep_freed_memory;
 pub use slope::slope_op;
 
 /// Whether `device` is a CPU backend (flex or ndarray, with or without autodiff), where host

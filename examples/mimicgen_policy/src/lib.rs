@@ -40,19 +40,4 @@ pub mod train;
 
 pub use error::{Error, Result};
 
-/// Keeps the memory a run frees for its next allocations. burn allocates and frees its tensors
-/// at every operation; by default glibc gives the top of the heap back to the system once 128
-/// KiB are free there, and maps large blocks afresh, so each step faults its buffers in again.
-#[cfg(all(target_os = "linux", target_env = "gnu"))]
-pub fn keep_freed_memory() {
-    // SAFETY: mallopt sets allocator parameters; call it before any other thread exists.
-    // 32 MiB is the largest mmap threshold glibc accepts.
-    unsafe {
-        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
-        libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
-    }
-}
-
-/// Nothing to do outside glibc.
-#[cfg(not(all(target_os = "linux", target_env = "gnu")))]
-pub fn keep_freed_memory() {}
+pub use equi_nn::kernels::keep_freed_memory;

@@ -214,10 +214,16 @@ fn write_sweep_table(
         0 => format!("{} steps", base.steps),
         p => format!("until {p} evaluations without a gain, at most {} steps", base.steps),
     };
+    let paper_note = match configs.iter().any(|c| paper_success(c).is_some()) {
+        true => {
+            "The paper's figures are for Stack D1 with 100 demos and 84 px images cropped to 76."
+        }
+        false => "The paper column holds its Stack D1 figures only; this task has none here.",
+    };
     let mut md = format!(
         "# Sweep: {} ({} demos, {stop}, {} episodes per evaluation every {} steps)\n\n\
          Best: each seed's best evaluation, as the paper reports the best of its evaluations. \
-         The paper's figures are for Stack D1 with 100 demos and 84 px images cropped to 76.\n\n\
+         {paper_note}\n\n\
          | method | seeds done | best success (mean +- s.e.) | success at step {} | per seed (best) | steps (mean) | wall per cell (min) | paper |\n\
          |---|---|---|---|---|---|---|---|\n",
         base.task,

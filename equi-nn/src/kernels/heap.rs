@@ -10,8 +10,9 @@
 
 /// Serves every allocation from the heap and keeps freed memory there for reuse (glibc's
 /// `M_MMAP_THRESHOLD` and `M_TRIM_THRESHOLD` at their maximum). The resident set stays at its
-/// peak rather than shrinking after a large tensor is freed. Returns whether the allocator
-/// took the settings: false off glibc, where it does nothing.
+/// peak rather than shrinking after a large tensor is freed. On threads other than the main
+/// one glibc still maps blocks above its 64 MiB arena size afresh. Returns whether the
+/// allocator took the settings: false off glibc, where it does nothing.
 pub fn keep_freed_memory() -> bool {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     {
@@ -31,14 +32,25 @@ pub fn keep_freed_memory() -> bool {
 mod tests {
     use super::*;
 
+    /// Bytes glibc holds in `mmap`ed blocks (0 off glibc).
+    fn mapped() -> usize {
+        #[cfg(all(target_os = "linux", target_env = "gnu"))]
+        // SAFETY: mallinfo2 only reads the allocator's statistics.
+        return unsafe { libc::mallinfo2() }.hblkhd;
+        #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+        0
+    }
+
     #[test]
-    fn glibc_takes_the_settings_and_memory_still_allocates() {
+    fn a_large_tensor_buffer_comes_from_the_heap() {
         let taken = keep_freed_memory();
         assert_eq!(taken, cfg!(all(target_os = "linux", target_env = "gnu")));
-        // A large block after the change, freed and allocated again, holds what was written.
-        for round in 0..3u8 {
-            let v = vec![round; 64 << 20];
-            assert!(v.iter().step_by(4096).all(|&b| b == round));
-        }
+        // 40 MiB, above glibc's default mmap threshold (at most 32 MiB) and below the 64 MiB
+        // of a thread's arena (tests run on threads): with the setting it is not mapped on its
+        // own, and it holds what is written to it.
+        let before = mapped();
+        let v = vec![7.0f32; 10 << 20];
+        assert!(mapped() < before + (32 << 20), "{} bytes mapped, {} before", mapped(), before);
+        assert!(v.iter().step_by(1024).all(|&x| x == 7.0));
     }
 }

@@ -28,6 +28,12 @@ fn rel_err(a: Tensor<4>, b: Tensor<4>) -> f32 {
     (a - b).abs().max().into_scalar::<f32>() / scale.max(1e-12)
 }
 
+/// [`rel_err`] of two feature matrices `[B, F]`.
+fn rel_err_2d(a: Tensor<2>, b: Tensor<2>) -> f32 {
+    let [n, f] = b.dims();
+    rel_err(a.reshape([n, f, 1, 1]), b.reshape([n, f, 1, 1]))
+}
+
 /// The elements of `group` that map the pixel grid onto itself.
 fn exact_elements(group: Group) -> Vec<GroupElement> {
     group.elements().into_iter().filter(|&g| is_grid_symmetry(group, g)).collect()
@@ -180,7 +186,7 @@ fn encoder_is_equivariant_and_its_export_matches() {
         assert!(err < 1e-5, "{g:?}: {err:.2e}");
     }
     let exported = enc.export().forward(x);
-    let err = (exported - y).abs().max().into_scalar::<f32>();
+    let err = rel_err_2d(exported, y);
     assert!(err < 1e-5, "export differs by {err:.2e}");
 }
 
@@ -201,7 +207,7 @@ fn elu_encoder_keeps_negative_responses_is_equivariant_and_its_export_matches() 
     let err = encoder_equivariance_error(&enc, &x);
     assert!(err < 1e-5, "{err:.2e}");
     let y = enc.encode(x.clone()).unwrap();
-    let err = (enc.export().forward(x) - y).abs().max().into_scalar::<f32>();
+    let err = rel_err_2d(enc.export().forward(x), y);
     assert!(err < 1e-5, "export differs by {err:.2e}");
 }
 
@@ -225,7 +231,7 @@ fn keypoints_are_regular_fields_and_their_export_matches() {
     assert!(err < 1e-5, "{err:.2e}");
     assert!(keypoints.clone().abs().max().into_scalar::<f32>() <= 1.0 + 1e-6);
     assert!(keypoints.abs().sum().into_scalar::<f32>() > 1e-3, "keypoints all at the centre");
-    let err = (enc.export().forward(x) - y).abs().max().into_scalar::<f32>();
+    let err = rel_err_2d(enc.export().forward(x), y);
     assert!(err < 1e-5, "export differs by {err:.2e}");
 }
 
@@ -296,9 +302,7 @@ fn batch_normed_encoder_is_equivariant_and_its_export_folds_the_norms() {
     let err = encoder_equivariance_error(&eval, &xe);
     assert!(err < 1e-5, "inference mode: {err:.2e}");
     let y = eval.encode(xe.clone()).unwrap();
-    let [b, c] = y.dims();
-    let exported = eval.export().forward(xe);
-    let err = rel_err(exported.reshape([b, c, 1, 1]), y.reshape([b, c, 1, 1]));
+    let err = rel_err_2d(eval.export().forward(xe), y);
     assert!(err < 1e-5, "export differs by {err:.2e}");
     // A convolution with other output channels than the norm's fields is refused by name.
     let norm = eval.stem_norm.as_ref().unwrap();

@@ -9,9 +9,11 @@
 //!   matrix product per chunk of `n` images over their im2col patches.
 //!
 //! Smaller layers and other cases keep burn's backward, computed as burn does. On flex f32 the
-//! forward, and the swapped convolution of burn's weight gradient, go through
-//! [`tiled_conv`] where burn-flex would take its im2col path: the same bits,
-//! cheaper copies. wgpu keeps burn's `conv2d` and its autodiff.
+//! forward convolutions (the layer's, the input gradient's, the swapped one of burn's weight
+//! gradient) go through [`winograd`] where it applies (3x3, stride 1, at least 64 channels in
+//! and out; within three times the rounding error of the direct sum) and otherwise through
+//! [`tiled_conv`] where burn-flex would take its im2col path (the same bits, cheaper copies).
+//! wgpu keeps burn's `conv2d` and its autodiff.
 
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
@@ -28,7 +30,7 @@ use burn::tensor::ops::ConvOptions;
 use burn::tensor::{DType, Shape, Slice, Tensor, TensorData};
 use std::any::TypeId;
 
-use super::{host, is_cpu, tiled_conv};
+use super::{host, is_cpu, tiled_conv, winograd};
 
 /// Below about 2^30 multiply-adds (the CPU preset's layers at batch 16: 4e7 to 5e7) burn's
 /// backward is as fast or faster: the products' copies cost more than they save there. The
@@ -78,14 +80,17 @@ fn forward<B: Backend>(
     options: ConvOptions<2>,
 ) -> FloatTensor<B> {
     let (xs, ws) = (x.shape().dims::<4>(), weight.shape().dims::<4>());
-    let flex = TypeId::of::<B>() == TypeId::of::<Flex>();
-    if !(flex && x.dtype() == DType::F32 && tiled_conv::takes_tiled_path(xs, ws, &options)) {
+    let flex = TypeId::of::<B>() == TypeId::of::<Flex>() && x.dtype() == DType::F32;
+    let kernel = if flex && winograd::applies(xs, ws, &options) {
+        winograd::conv2d
+    } else if flex && tiled_conv::takes_tiled_path(xs, ws, &options) {
+        tiled_conv::conv2d
+    } else {
         return B::conv2d(x, weight, bias, options);
-    }
+    };
     let device = x.device();
     let bias = bias.map(host::<B>);
-    let y =
-        tiled_conv::conv2d(&host::<B>(x), xs, &host::<B>(weight), ws, bias.as_deref(), &options);
+    let y = kernel(&host::<B>(x), xs, &host::<B>(weight), ws, bias.as_deref(), &options);
     let [ho, wo] = tiled_conv::out_hw(xs, ws, &options);
     B::float_from_data(TensorData::new(y, Shape::new([xs[0], ws[0], ho, wo])), &device)
 }
@@ -257,7 +262,7 @@ fn input_grad<B: Backend>(
         dilation: [1, 1],
         groups: 1,
     };
-    B::conv2d(grad, flipped, None, back)
+    forward::<B>(grad, flipped, None, back)
 }
 
 /// `dw[o, c, i, j] = sum_{b, y, x} dy[b, o, y, x] x_pad[b, c, s y + d i, s x + d j]` as one matrix

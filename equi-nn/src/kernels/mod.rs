@@ -3,8 +3,9 @@
 //! through the functions re-exported here and hold the math; these files hold the speed. On wgpu,
 //! and for dtypes other than f32, each falls back to burn's operation.
 //!
-//! - [`conv2d`](mod@conv2d): convolution with a backward of matrix products; [`tiled_conv`]: its
-//!   forward without im2col's full copy.
+//! - [`conv2d`](mod@conv2d): convolution with a backward of matrix products; [`winograd`]: its
+//!   3x3 stride-1 forward (and input gradient) in 4/9 of the multiplications; [`tiled_conv`]:
+//!   the other forwards without im2col's full copy.
 //! - [`group_norm`](mod@group_norm): GroupNorm forward and backward in one pass each.
 //! - [`elu`](mod@elu): ELU as one pass, differentiated by [`slope_op`].
 //! - [`heap`]: [`keep_freed_memory`], the allocator setting that keeps tensor buffers off
@@ -20,6 +21,7 @@ pub mod group_norm;
 pub mod heap;
 pub mod slope;
 pub mod tiled_conv;
+pub mod winograd;
 
 #[cfg(test)]
 pub(crate) mod testing;

@@ -1,0 +1,51 @@
+//! The 3x3 convolution kernels side by side on the layers they serve: Winograd F(2x2, 3x3)
+//! against the im2col path, on the paper encoder's blocks at batch 1 (76 px input: 72, 36, 18
+//! and 9 px maps of 64-512 channels) and the CPU preset's at batch 16 (40 px input).
+
+use burn::tensor::ops::ConvOptions;
+use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
+use equi_nn::kernels::{tiled_conv, winograd};
+
+fn values(n: usize, seed: u64) -> Vec<f32> {
+    let mut s = seed.wrapping_mul(6364136223846793005).wrapping_add(1);
+    (0..n)
+        .map(|_| {
+            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (s >> 40) as f32 / (1u64 << 24) as f32 - 0.5
+        })
+        .collect()
+}
+
+fn bench(c: &mut Criterion) {
+    equi_nn::kernels::keep_freed_memory();
+    let options = ConvOptions::new([1; 2], [1; 2], [1; 2], 1);
+    let layers = [
+        ("paper_b1_72px_64ch", [1, 64, 72, 72], 64),
+        ("paper_b1_36px_128ch", [1, 128, 36, 36], 128),
+        ("paper_b1_18px_256ch", [1, 256, 18, 18], 256),
+        ("paper_b1_9px_512ch", [1, 512, 9, 9], 512),
+        ("paper_b64_72px_64ch", [64, 64, 72, 72], 64),
+        ("cpu_b16_36px_32ch", [16, 32, 36, 36], 32),
+        ("cpu_b16_9px_128ch", [16, 128, 9, 9], 128),
+    ];
+    let mut g = c.benchmark_group("conv3x3");
+    g.sample_size(10);
+    for (name, xs, c_out) in layers {
+        let ws = [c_out, xs[1], 3, 3];
+        let x = values(xs.iter().product(), 1);
+        let w = values(ws.iter().product(), 2);
+        assert!(
+            winograd::applies(xs, ws, &options) && tiled_conv::takes_tiled_path(xs, ws, &options)
+        );
+        g.bench_with_input(BenchmarkId::new("winograd", name), &(), |b, _| {
+            b.iter(|| winograd::conv2d(&x, xs, &w, ws, None, &options))
+        });
+        g.bench_with_input(BenchmarkId::new("im2col", name), &(), |b, _| {
+            b.iter(|| tiled_conv::conv2d(&x, xs, &w, ws, None, &options))
+        });
+    }
+    g.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

@@ -1,0 +1,487 @@
+//! 3x3 stride-1 convolution by Winograd's minimal filtering F(2x2, 3x3) (Lavin and Gray, 2016).
+//!
+//! Each 2x2 block of outputs is `Y = A^T [(G g G^T) . (B^T d B)] A` for its 4x4 input tile `d`
+//! and each 3x3 filter `g`: per tile and channel pair 16 multiplications instead of 36. Summed
+//! over the input channels the middle product is, for each of the 16 tile positions `e`, one
+//! matrix product `M_e [tiles, C_out] = V_e [tiles, C_in] x U_e [C_in, C_out]`, so the work is
+//! 16 products of 4/9 of the im2col product's size plus the transforms of the input tiles,
+//! the filters and the output tiles. In f32 its error is within three times the direct sum's
+//! (tested against burn's convolution).
+//!
+//! [`applies`] picks the layers: 3x3, stride and dilation 1, one group, the same padding (at
+//! most 2) on every side, and at least [`CHANNELS_FROM`] input and output channels. Below that,
+//! and for the other layers, the im2col path is as fast or faster.
+
+use burn::tensor::ops::ConvOptions;
+use rayon::prelude::*;
+use std::ops::Range;
+
+/// Input and output channels from which the products outweigh the transforms (below it, the
+/// CPU preset's 16- and 32-channel layers at batch 16 take longer than with im2col).
+pub const CHANNELS_FROM: usize = 64;
+
+/// Output tile side.
+const M: usize = 2;
+/// Input tile side, `M + 2`.
+const N: usize = 4;
+/// Tile positions.
+const E: usize = N * N;
+/// Tiles transformed together, one per SIMD lane.
+const L: usize = 8;
+
+/// `B^T`: input tile transform.
+const BT: [[f32; N]; N] =
+    [[1.0, 0.0, -1.0, 0.0], [0.0, 1.0, 1.0, 0.0], [0.0, -1.0, 1.0, 0.0], [0.0, 1.0, 0.0, -1.0]];
+/// `G`: filter transform.
+const G: [[f32; 3]; N] = [[1.0, 0.0, 0.0], [0.5, 0.5, 0.5], [0.5, -0.5, 0.5], [0.0, 0.0, 1.0]];
+/// `A^T`: output tile transform.
+const AT: [[f32; N]; M] = [[1.0, 1.0, 1.0, 0.0], [0.0, 1.0, -1.0, -1.0]];
+
+/// Floats the transformed inputs and outputs of one chunk of tile rows may hold (4 MiB).
+const BUDGET: usize = 1 << 20;
+
+/// Whether [`conv2d`] computes this convolution (see the module docs).
+pub fn applies(x: [usize; 4], w: [usize; 4], options: &ConvOptions<2>) -> bool {
+    let [_, c_in, h, wd] = x;
+    let [c_out, per_group, kh, kw] = w;
+    let p = options.padding[0].0;
+    let same_padding = options.padding.iter().all(|&(a, b)| a == p && b == p);
+    (kh, kw) == (3, 3)
+        && options.stride == [1, 1]
+        && options.dilation == [1, 1]
+        && options.groups == 1
+        && per_group == c_in
+        && same_padding
+        && p <= 2
+        && c_in >= CHANNELS_FROM
+        && c_out >= CHANNELS_FROM
+        && h + 2 * p >= 3
+        && wd + 2 * p >= 3
+        && x[0] > 0
+}
+
+/// `y = a x b` for `a: [R, K]` and `x: [K, K]` lanes, `b = a^T`: `[R, R]` lanes.
+#[inline(always)]
+fn sandwich<const R: usize, const K: usize>(
+    a: &[[f32; K]; R],
+    x: &[[[f32; L]; K]; K],
+) -> [[[f32; L]; R]; R] {
+    let mut t = [[[0f32; L]; K]; R];
+    for (i, ai) in a.iter().enumerate() {
+        for (k, &aik) in ai.iter().enumerate() {
+            for j in 0..K {
+                for l in 0..L {
+                    t[i][j][l] += aik * x[k][j][l];
+                }
+            }
+        }
+    }
+    let mut y = [[[0f32; L]; R]; R];
+    for i in 0..R {
+        for (j, aj) in a.iter().enumerate() {
+            for (k, &ajk) in aj.iter().enumerate() {
+                for l in 0..L {
+                    y[i][j][l] += t[i][k][l] * ajk;
+                }
+            }
+        }
+    }
+    y
+}
+
+/// Whether the CPU has AVX2 (the transforms' 8 lanes as one vector).
+#[cfg(target_arch = "x86_64")]
+fn avx2() -> bool {
+    std::arch::is_x86_feature_detected!("avx2")
+}
+
+/// A raw pointer that rayon's jobs may share; each job writes its own elements.
+#[derive(Clone, Copy)]
+struct Shared(*mut f32);
+// SAFETY: the jobs that share one write disjoint elements (see each use).
+unsafe impl Send for Shared {}
+unsafe impl Sync for Shared {}
+
+impl Shared {
+    /// The pointer (a method, so that closures capture the whole `Shared`).
+    fn at(self, offset: usize) -> *mut f32 {
+        // SAFETY: callers stay inside the allocation the pointer came from.
+        unsafe { self.0.add(offset) }
+    }
+}
+
+/// The filters transformed: `U [E, C_out, C_in]`, `U[e][o][c] = (G w[o][c] G^T)_e`.
+fn filters(w: &[f32], c_out: usize, c_in: usize) -> Vec<f32> {
+    let mut u = vec![0f32; E * c_in * c_out];
+    let dst = Shared(u.as_mut_ptr());
+    (0..c_out).into_par_iter().for_each(|o| {
+        for c0 in (0..c_in).step_by(L) {
+            let mut g = [[[0f32; L]; 3]; 3];
+            for l in 0..L.min(c_in - c0) {
+                let f = &w[(o * c_in + c0 + l) * 9..][..9];
+                for (k, v) in f.iter().enumerate() {
+                    g[k / 3][k % 3][l] = *v;
+                }
+            }
+            let t = sandwich(&G, &g);
+            let lanes = L.min(c_in - c0);
+            for e in 0..E {
+                // SAFETY: job `o` writes row `o` of every U_e only.
+                let row = unsafe {
+                    std::slice::from_raw_parts_mut(dst.at((e * c_out + o) * c_in + c0), lanes)
+                };
+                row.copy_from_slice(&t[e / N][e % N][..lanes]);
+            }
+        }
+    });
+    u
+}
+
+/// `conv2d(x, w) + bias` for a layer that [`applies`]: `x [B, C_in, H, W]`, `w [C_out, C_in,
+/// 3, 3]` row-major; returns `[B, C_out, H + 2p - 2, W + 2p - 2]` row-major.
+pub fn conv2d(
+    x: &[f32],
+    x_shape: [usize; 4],
+    w: &[f32],
+    w_shape: [usize; 4],
+    bias: Option<&[f32]>,
+    options: &ConvOptions<2>,
+) -> Vec<f32> {
+    let [batch, c_in, h, wd] = x_shape;
+    let c_out = w_shape[0];
+    let p = options.padding[0].0;
+    let (ho, wo) = (h + 2 * p - 2, wd + 2 * p - 2);
+    let layer = Layer { c_in, c_out, h, w: wd, p, ho, wo, ty: ho.div_ceil(M), tx: wo.div_ceil(M) };
+    let u = filters(w, c_out, c_in);
+    let mut out = vec![0f32; batch * c_out * ho * wo];
+    // Tile rows (over all images) per chunk, so that its V and Mt stay within the budget.
+    let rows = batch * layer.ty;
+    let chunk = (BUDGET / (E * (c_in + c_out) * layer.tx)).clamp(1, rows);
+    // Each chunk overwrites every element of both buffers it uses.
+    let mut v = vec![0f32; c_in * E * chunk * layer.tx];
+    let mut m = vec![0f32; c_out * E * chunk * layer.tx];
+    let dst = Shared(out.as_mut_ptr());
+    for r0 in (0..rows).step_by(chunk) {
+        let r1 = (r0 + chunk).min(rows);
+        let tiles = (r1 - r0) * layer.tx;
+        let (v, m) = (&mut v[..c_in * E * tiles], &mut m[..c_out * E * tiles]);
+        input_tiles(x, &layer, r0..r1, v);
+        products(v, &u, tiles, c_in, c_out, m);
+        output_tiles(m, dst, &layer, r0..r1, bias);
+    }
+    out
+}
+
+/// A layer's sizes: channels, input, padding, output and tiles per column and row.
+struct Layer {
+    c_in: usize,
+    c_out: usize,
+    h: usize,
+    w: usize,
+    p: usize,
+    ho: usize,
+    wo: usize,
+    ty: usize,
+    tx: usize,
+}
+
+/// The input tiles of tile rows `rows` (row `r` is row `r % ty` of image `r / ty`) transformed
+/// into `v`: `V [C_in, E, tiles]`, `V[c][e][t] = (B^T d_{t,c} B)_e`.
+fn input_tiles(x: &[f32], l: &Layer, rows: Range<usize>, v: &mut [f32]) {
+    let tiles = rows.len() * l.tx;
+    v.par_chunks_mut(E * tiles).enumerate().for_each(|(c, vc)| {
+        #[cfg(target_arch = "x86_64")]
+        if avx2() {
+            // SAFETY: the CPU has AVX2.
+            return unsafe { input_channel_avx2(x, l, rows.clone(), c, vc) };
+        }
+        input_channel(x, l, rows.clone(), c, vc)
+    });
+}
+
+/// [`input_channel`] compiled for AVX2 (8-lane vectors).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn input_channel_avx2(x: &[f32], l: &Layer, rows: Range<usize>, c: usize, vc: &mut [f32]) {
+    input_channel(x, l, rows, c, vc)
+}
+
+/// Channel `c` of [`input_tiles`]: `vc = V[c]`.
+#[inline(always)]
+fn input_channel(x: &[f32], l: &Layer, rows: Range<usize>, c: usize, vc: &mut [f32]) {
+    let tiles = rows.len() * l.tx;
+    let pw = l.tx * M + 2;
+    // The N input rows of one tile row, zero-padded.
+    let mut band = vec![0f32; N * pw];
+    for (k, r) in rows.clone().enumerate() {
+        let (b, y0) = (r / l.ty, (r % l.ty) * M);
+        let plane = &x[(b * l.c_in + c) * l.h * l.w..][..l.h * l.w];
+        for (i, line) in band.chunks_exact_mut(pw).enumerate() {
+            let iy = (y0 + i) as isize - l.p as isize;
+            let dst = &mut line[l.p..l.p + l.w];
+            if iy >= 0 && (iy as usize) < l.h {
+                dst.copy_from_slice(&plane[iy as usize * l.w..][..l.w]);
+            } else {
+                dst.fill(0.0);
+            }
+        }
+        for t0 in (0..l.tx).step_by(L) {
+            let lanes = L.min(l.tx - t0);
+            let mut d = [[[0f32; L]; N]; N];
+            for (di, line) in d.iter_mut().zip(band.chunks_exact(pw)) {
+                let line = &line[t0 * M..];
+                if lanes == L {
+                    // Fixed indices: no bounds checks, vector shuffles.
+                    let seg: &[f32; L * M + N - M] = line[..L * M + N - M].try_into().unwrap();
+                    for (j, dij) in di.iter_mut().enumerate() {
+                        for (lane, v) in dij.iter_mut().enumerate() {
+                            *v = seg[lane * M + j];
+                        }
+                    }
+                } else {
+                    for (j, dij) in di.iter_mut().enumerate() {
+                        for (lane, v) in dij.iter_mut().enumerate().take(lanes) {
+                            *v = line[lane * M + j];
+                        }
+                    }
+                }
+            }
+            let t = sandwich(&BT, &d);
+            let at = k * l.tx + t0;
+            for e in 0..E {
+                copy_lanes(&mut vc[e * tiles + at..], &t[e / N][e % N], lanes);
+            }
+        }
+    }
+}
+
+/// `dst[..n] = src[..n]`, as fixed-size moves when `n` is the lane count.
+#[inline(always)]
+fn copy_lanes(dst: &mut [f32], src: &[f32], n: usize) {
+    if n == L {
+        let d: &mut [f32; L] = (&mut dst[..L]).try_into().expect("L values");
+        *d = src[..L].try_into().expect("L values");
+    } else {
+        dst[..n].copy_from_slice(&src[..n]);
+    }
+}
+
+/// `m = Mt [C_out, E, tiles]` with `Mt[o][e][t] = sum_c V[c][e][t] U[e][o][c]`: one product
+/// per tile position `e`, the positions split over the threads.
+fn products(v: &[f32], u: &[f32], tiles: usize, c_in: usize, c_out: usize, m: &mut [f32]) {
+    let dst = Shared(m.as_mut_ptr());
+    (0..E).into_par_iter().for_each(|e| {
+        // SAFETY: product e reads V_e ([tiles, C_in], row stride 1, column stride E tiles) and
+        // U_e ([C_in, C_out], row stride 1, column stride C_in), and writes Mt's elements
+        // [., e, .] only.
+        unsafe {
+            gemm::gemm(
+                tiles,
+                c_out,
+                c_in,
+                dst.at(e * tiles),
+                (E * tiles) as isize,
+                1,
+                false,
+                v.as_ptr().add(e * tiles),
+                (E * tiles) as isize,
+                1,
+                u.as_ptr().add(e * c_in * c_out),
+                c_in as isize,
+                1,
+                0.0,
+                1.0,
+                false,
+                false,
+                false,
+                gemm::Parallelism::None,
+            );
+        }
+    });
+}
+
+/// The output tiles of tile rows `rows` back in the image `out [B, C_out, ho, wo]`: each 2x2
+/// block `A^T Mt[o][., t] A` plus the bias, cropped at the right and bottom edges.
+fn output_tiles(m: &[f32], out: Shared, l: &Layer, rows: Range<usize>, bias: Option<&[f32]>) {
+    (0..l.c_out).into_par_iter().for_each(|o| {
+        #[cfg(target_arch = "x86_64")]
+        if avx2() {
+            // SAFETY: the CPU has AVX2.
+            return unsafe { output_channel_avx2(m, out, l, rows.clone(), bias, o) };
+        }
+        output_channel(m, out, l, rows.clone(), bias, o)
+    });
+}
+
+/// [`output_channel`] compiled for AVX2 (8-lane vectors).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn output_channel_avx2(
+    m: &[f32],
+    out: Shared,
+    l: &Layer,
+    rows: Range<usize>,
+    bias: Option<&[f32]>,
+    o: usize,
+) {
+    output_channel(m, out, l, rows, bias, o)
+}
+
+/// Output channel `o` of [`output_tiles`].
+#[inline(always)]
+fn output_channel(
+    m: &[f32],
+    out: Shared,
+    l: &Layer,
+    rows: Range<usize>,
+    bias: Option<&[f32]>,
+    o: usize,
+) {
+    let tiles = rows.len() * l.tx;
+    let add = bias.map_or(0.0, |bias| bias[o]);
+    let mo = &m[o * E * tiles..][..E * tiles];
+    for (k, r) in rows.clone().enumerate() {
+        let (b, y0) = (r / l.ty, (r % l.ty) * M);
+        let height = M.min(l.ho - y0);
+        // SAFETY: job `o` writes rows y0..y0 + height of its own output planes only.
+        let block = unsafe {
+            std::slice::from_raw_parts_mut(
+                out.at(((b * l.c_out + o) * l.ho + y0) * l.wo),
+                height * l.wo,
+            )
+        };
+        for t0 in (0..l.tx).step_by(L) {
+            let lanes = L.min(l.tx - t0);
+            let mut x = [[[0f32; L]; N]; N];
+            for (e, row) in x.iter_mut().flatten().enumerate() {
+                copy_lanes(row, &mo[e * tiles + k * l.tx + t0..], lanes);
+            }
+            let y = sandwich(&AT, &x);
+            for (yi, line) in y.iter().zip(block.chunks_exact_mut(l.wo)) {
+                let line = &mut line[t0 * M..];
+                if lanes == L && line.len() >= L * M {
+                    let seg: &mut [f32; L * M] = (&mut line[..L * M]).try_into().unwrap();
+                    for (j, yij) in yi.iter().enumerate() {
+                        for (lane, v) in yij.iter().enumerate() {
+                            seg[lane * M + j] = v + add;
+                        }
+                    }
+                } else {
+                    for (j, yij) in yi.iter().enumerate() {
+                        for (lane, v) in yij.iter().enumerate().take(lanes) {
+                            if let Some(q) = line.get_mut(lane * M + j) {
+                                *q = v + add;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::kernels::testing::{max_rel, values};
+    use burn::tensor::{Device, Tensor};
+
+    fn host<const D: usize>(t: &Tensor<D>) -> Vec<f32> {
+        t.to_data().try_to_vec::<f32>().unwrap()
+    }
+
+    /// The direct sum in f64, the reference both f32 results are measured against.
+    fn direct_f64(x: &[f32], xs: [usize; 4], w: &[f32], ws: [usize; 4], p: usize) -> Vec<f32> {
+        let [batch, c_in, h, wd] = xs;
+        let c_out = ws[0];
+        let (ho, wo) = (h + 2 * p - 2, wd + 2 * p - 2);
+        let mut y = vec![0f32; batch * c_out * ho * wo];
+        for b in 0..batch {
+            for o in 0..c_out {
+                for r in 0..ho {
+                    for q in 0..wo {
+                        let mut s = 0f64;
+                        for c in 0..c_in {
+                            for i in 0..3 {
+                                for j in 0..3 {
+                                    let (iy, ix) = (
+                                        (r + i) as isize - p as isize,
+                                        (q + j) as isize - p as isize,
+                                    );
+                                    if iy >= 0 && ix >= 0 && (iy as usize) < h && (ix as usize) < wd
+                                    {
+                                        let xv = x
+                                            [((b * c_in + c) * h + iy as usize) * wd + ix as usize];
+                                        s += xv as f64 * w[((o * c_in + c) * 3 + i) * 3 + j] as f64;
+                                    }
+                                }
+                            }
+                        }
+                        y[((b * c_out + o) * ho + r) * wo + q] = s as f32;
+                    }
+                }
+            }
+        }
+        y
+    }
+
+    #[test]
+    fn within_three_times_the_error_of_burns_direct_sum() {
+        let device = Device::flex();
+        // Odd and even sizes (cropped edge tiles), paddings 0-2, channels off the lane width,
+        // the CPU preset's 3x3 blocks and the paper's widest.
+        let cases = [
+            ([2, 16, 9, 9], [16, 16], 1),
+            ([1, 13, 7, 10], [9, 13], 0),
+            ([3, 8, 5, 6], [11, 8], 2),
+            ([8, 32, 20, 20], [32, 32], 1),
+            ([1, 512, 9, 9], [512, 512], 1),
+        ];
+        for (xs, [c_out, c_in], p) in cases {
+            let ws = [c_out, c_in, 3, 3];
+            let options = ConvOptions::new([1; 2], [p; 2], [1; 2], 1);
+            let x = values(xs, 3, 1.0, &device);
+            let w = values(ws, 4, (1.0 / (9 * c_in) as f32).sqrt(), &device);
+            let b = values([c_out], 5, 1.0, &device);
+            let (xh, wh, bh) = (host(&x), host(&w), host(&b));
+            let reference = direct_f64(&xh, xs, &wh, ws, p);
+            let burns = burn::tensor::module::conv2d(x, w, None, options.clone());
+            let ours = conv2d(&xh, xs, &wh, ws, None, &options);
+            let (e_ours, e_burn) = (max_rel(&ours, &reference), max_rel(&host(&burns), &reference));
+            assert!(
+                e_ours <= 3.0 * e_burn.max(1e-7),
+                "x{xs:?} w{ws:?} p{p}: {e_ours:.2e} against burn's {e_burn:.2e}"
+            );
+            let with_bias = conv2d(&xh, xs, &wh, ws, Some(&bh), &options);
+            let plane = reference.len() / (xs[0] * c_out);
+            for (k, (a, o)) in with_bias.chunks(plane).zip(ours.chunks(plane)).enumerate() {
+                let added = bh[k % c_out];
+                assert!(a
+                    .iter()
+                    .zip(o)
+                    .all(|(a, o)| (a - (o + added)).abs() <= 1e-6 * (1.0 + added.abs())));
+            }
+        }
+    }
+
+    #[test]
+    fn other_layers_are_left_to_the_direct_paths() {
+        let plain = ConvOptions::new([1; 2], [1; 2], [1; 2], 1);
+        let opts = |s, p, d, g| ConvOptions::new([s; 2], [p; 2], [d; 2], g);
+        assert!(applies([1, 64, 72, 72], [64, 64, 3, 3], &plain));
+        assert!(applies([16, 64, 9, 9], [128, 64, 3, 3], &opts(1, 0, 1, 1)));
+        // Few channels (the stem, the CPU preset's first stages), another kernel size, a
+        // stride, a dilation, groups, uneven or large padding.
+        assert!(!applies([1, 3, 40, 40], [64, 3, 3, 3], &plain));
+        assert!(!applies([16, 32, 36, 36], [32, 32, 3, 3], &plain));
+        assert!(!applies([1, 64, 40, 40], [32, 64, 3, 3], &plain));
+        assert!(!applies([1, 64, 40, 40], [64, 64, 5, 5], &plain));
+        assert!(!applies([1, 64, 40, 40], [64, 64, 3, 3], &opts(2, 1, 1, 1)));
+        assert!(!applies([1, 64, 40, 40], [64, 64, 3, 3], &opts(1, 1, 2, 1)));
+        assert!(!applies([1, 64, 40, 40], [64, 32, 3, 3], &opts(1, 1, 1, 2)));
+        let uneven =
+            ConvOptions { stride: [1; 2], padding: [(1, 1), (0, 0)], dilation: [1; 2], groups: 1 };
+        assert!(!applies([1, 64, 40, 40], [64, 64, 3, 3], &uneven));
+        assert!(!applies([1, 64, 40, 40], [64, 64, 3, 3], &opts(1, 3, 1, 1)));
+    }
+}

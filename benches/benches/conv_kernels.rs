@@ -1,6 +1,7 @@
 //! The 3x3 convolution kernels side by side on the layers they serve: Winograd F(2x2, 3x3)
 //! against the im2col path, on the paper encoder's blocks at batch 1 (76 px input: 72, 36, 18
-//! and 9 px maps of 64-512 channels) and the CPU preset's at batch 16 (40 px input).
+//! and 9 px maps of 64-512 channels) and at batch 64, the FA8 ResNet-18's stride-1 blocks (8
+//! rotated 76 px images) and the CPU preset's at batch 16 (40 px input).
 
 use burn::tensor::ops::ConvOptions;
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
@@ -25,6 +26,10 @@ fn bench(c: &mut Criterion) {
         ("paper_b1_18px_256ch", [1, 256, 18, 18], 256),
         ("paper_b1_9px_512ch", [1, 512, 9, 9], 512),
         ("paper_b64_72px_64ch", [64, 64, 72, 72], 64),
+        ("fa8_19px_64ch", [8, 64, 19, 19], 64),
+        ("fa8_10px_128ch", [8, 128, 10, 10], 128),
+        ("fa8_5px_256ch", [8, 256, 5, 5], 256),
+        ("fa8_3px_512ch", [8, 512, 3, 3], 512),
         ("cpu_b16_36px_32ch", [16, 32, 36, 36], 32),
         ("cpu_b16_9px_128ch", [16, 128, 9, 9], 128),
     ];

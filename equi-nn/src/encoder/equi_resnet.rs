@@ -32,6 +32,7 @@ use super::{FeatureRepresentation, ImageEncoder};
 use crate::error::NnError;
 use crate::field_type::FieldType;
 use crate::geometric_tensor::GeometricTensor;
+use crate::kernels::forward_conv2d;
 use crate::normalization::InnerBatchNorm;
 use crate::pointwise::{Nonlinearity, PointwiseNonlinearity};
 use crate::pooling::PointwiseMaxPool;
@@ -369,7 +370,8 @@ pub struct ExportedBlock {
     skip: Option<Conv2d>,
 }
 
-/// [`EquiResNetEncoder`] as plain burn modules (no basis expansion at run time).
+/// [`EquiResNetEncoder`] as plain burn modules (no basis expansion at run time), run through
+/// the CPU kernels' convolutions ([`forward_conv2d`]).
 #[derive(Module, Debug)]
 pub struct ExportedEquiResNet {
     stem: Conv2d,
@@ -386,20 +388,20 @@ impl ExportedEquiResNet {
     /// `[B, C, H, W] -> [B, features]`, the same function as the equivariant encoder.
     pub fn forward(&self, images: Tensor<4>) -> Tensor<2> {
         let f = |x| self.nonlinearity.apply(x);
-        let mut x = f(self.stem.forward(images));
+        let mut x = f(forward_conv2d(&self.stem, images));
         let keypoints = self.keypoints.as_ref().map(|k| k.forward(x.clone()));
         for (i, b) in self.blocks.iter().enumerate() {
             let shortcut = match &b.skip {
-                Some(s) => s.forward(x.clone()),
+                Some(s) => forward_conv2d(s, x.clone()),
                 None => x.clone(),
             };
-            x = f(b.conv2.forward(f(b.conv1.forward(x))) + shortcut);
+            x = f(forward_conv2d(&b.conv2, f(forward_conv2d(&b.conv1, x))) + shortcut);
             if (i + 1) % self.blocks_per_stage == 0 {
                 let k = self.pools[i / self.blocks_per_stage];
                 x = max_pool2d(x, MaxPoolOptions::new([k, k]));
             }
         }
-        let y = self.head.forward(x);
+        let y = forward_conv2d(&self.head, x);
         let [b, c, _, _] = y.dims();
         let y = y.max_dims(&[2, 3]).reshape([b, c]);
         match keypoints {

@@ -30,7 +30,7 @@ use burn::tensor::ops::ConvOptions;
 use burn::tensor::{DType, Shape, Slice, Tensor, TensorData};
 use std::any::TypeId;
 
-use super::{host, is_cpu, tiled_conv, winograd};
+use super::{is_cpu, tiled_conv, values_of, winograd};
 
 /// Below about 2^30 multiply-adds (the CPU preset's layers at batch 16: 4e7 to 5e7) burn's
 /// backward is as fast or faster: the products' copies cost more than they save there. The
@@ -89,8 +89,9 @@ fn forward<B: Backend>(
         return B::conv2d(x, weight, bias, options);
     };
     let device = x.device();
-    let bias = bias.map(host::<B>);
-    let y = kernel(&host::<B>(x), xs, &host::<B>(weight), ws, bias.as_deref(), &options);
+    let (xv, wv, bv) =
+        (values_of::<B>(&x), values_of::<B>(&weight), bias.as_ref().map(values_of::<B>));
+    let y = kernel(&xv, xs, &wv, ws, bv.as_deref(), &options);
     let [ho, wo] = tiled_conv::out_hw(xs, ws, &options);
     B::float_from_data(TensorData::new(y, Shape::new([xs[0], ws[0], ho, wo])), &device)
 }

@@ -38,6 +38,20 @@ pub fn is_cpu(device: &Device) -> bool {
     *device == Device::flex() || *device == Device::ndarray()
 }
 
+/// An f32 flex tensor's values in place (no copy): `None` for other backends and dtypes and for
+/// strided layouts.
+pub fn flex_values<B: Backend>(t: &FloatTensor<B>) -> Option<&[f32]> {
+    (t as &dyn std::any::Any).downcast_ref::<burn::backend::flex::FlexTensor>()?.as_slice::<f32>()
+}
+
+/// [`flex_values`] where it applies, else a host copy ([`host`]).
+pub fn values_of<B: Backend>(t: &FloatTensor<B>) -> std::borrow::Cow<'_, [f32]> {
+    match flex_values::<B>(t) {
+        Some(v) => std::borrow::Cow::Borrowed(v),
+        None => std::borrow::Cow::Owned(host::<B>(t.clone())),
+    }
+}
+
 /// An f32 CPU tensor's values on the host (for the CPU backend extensions: this one and
 /// `diffusion`'s fused Mish).
 pub fn host<B: Backend>(t: FloatTensor<B>) -> Vec<f32> {

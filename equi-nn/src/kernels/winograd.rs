@@ -115,26 +115,44 @@ fn filters(w: &[f32], c_out: usize, c_in: usize) -> Vec<f32> {
     let mut u = vec![0f32; E * c_in * c_out];
     let dst = Shared(u.as_mut_ptr());
     (0..c_out).into_par_iter().for_each(|o| {
-        for c0 in (0..c_in).step_by(L) {
-            let mut g = [[[0f32; L]; 3]; 3];
-            for l in 0..L.min(c_in - c0) {
-                let f = &w[(o * c_in + c0 + l) * 9..][..9];
-                for (k, v) in f.iter().enumerate() {
-                    g[k / 3][k % 3][l] = *v;
-                }
-            }
-            let t = sandwich(&G, &g);
-            let lanes = L.min(c_in - c0);
-            for e in 0..E {
-                // SAFETY: job `o` writes row `o` of every U_e only.
-                let row = unsafe {
-                    std::slice::from_raw_parts_mut(dst.at((e * c_out + o) * c_in + c0), lanes)
-                };
-                row.copy_from_slice(&t[e / N][e % N][..lanes]);
-            }
+        #[cfg(target_arch = "x86_64")]
+        if avx2() {
+            // SAFETY: the CPU has AVX2.
+            return unsafe { filter_row_avx2(w, c_out, c_in, o, dst) };
         }
+        filter_row(w, c_out, c_in, o, dst)
     });
     u
+}
+
+/// [`filter_row`] compiled for AVX2 (8-lane vectors).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn filter_row_avx2(w: &[f32], c_out: usize, c_in: usize, o: usize, dst: Shared) {
+    filter_row(w, c_out, c_in, o, dst)
+}
+
+/// Output channel `o` of [`filters`]: row `o` of every `U_e`.
+#[inline(always)]
+fn filter_row(w: &[f32], c_out: usize, c_in: usize, o: usize, dst: Shared) {
+    for c0 in (0..c_in).step_by(L) {
+        let lanes = L.min(c_in - c0);
+        let mut g = [[[0f32; L]; 3]; 3];
+        for l in 0..lanes {
+            let f: &[f32; 9] = w[(o * c_in + c0 + l) * 9..][..9].try_into().unwrap();
+            for (k, v) in f.iter().enumerate() {
+                g[k / 3][k % 3][l] = *v;
+            }
+        }
+        let t = sandwich(&G, &g);
+        for e in 0..E {
+            // SAFETY: job `o` writes row `o` of every U_e only.
+            let row = unsafe {
+                std::slice::from_raw_parts_mut(dst.at((e * c_out + o) * c_in + c0), lanes)
+            };
+            copy_lanes(row, &t[e / N][e % N], lanes);
+        }
+    }
 }
 
 /// `conv2d(x, w) + bias` for a layer that [`applies`]: `x [B, C_in, H, W]`, `w [C_out, C_in,

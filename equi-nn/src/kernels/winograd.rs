@@ -5,8 +5,8 @@
 //! over the input channels the middle product is, for each of the 16 tile positions `e`, one
 //! matrix product `M_e [tiles, C_out] = V_e [tiles, C_in] x U_e [C_in, C_out]`, so the work is
 //! 16 products of 4/9 of the im2col product's size plus the transforms of the input tiles,
-//! the filters and the output tiles. In f32 its error is within three times the direct sum's
-//! (tested against burn's convolution).
+//! the filters and the output tiles. In f32 its error against an f64 sum is within three times
+//! that of burn's direct convolution (tested).
 //!
 //! [`applies`] picks the layers: 3x3, stride and dilation 1, one group, the same padding (at
 //! most 2) on every side, and at least [`CHANNELS_FROM`] input and output channels. Below that,
@@ -17,7 +17,8 @@ use rayon::prelude::*;
 use std::ops::Range;
 
 /// Input and output channels from which the products outweigh the transforms (below it, the
-/// CPU preset's 16- and 32-channel layers at batch 16 take longer than with im2col).
+/// CPU preset's 32-channel layer at batch 16 took 1.7x im2col's time in the `conv_kernels`
+/// bench).
 pub const CHANNELS_FROM: usize = 64;
 
 /// Output tile side.

@@ -319,43 +319,40 @@ fn products(v: &[f32], u: &[f32], tiles: usize, c_in: usize, c_out: usize, m: &m
     });
 }
 
+/// What the output transform reads (`m`, the layer, its tile rows and bias) and where it writes.
+struct Outputs<'a> {
+    m: &'a [f32],
+    out: Shared,
+    l: &'a Layer,
+    rows: Range<usize>,
+    bias: Option<&'a [f32]>,
+}
+
 /// The output tiles of tile rows `rows` back in the image `out [B, C_out, ho, wo]`: each 2x2
 /// block `A^T Mt[o][., t] A` plus the bias, cropped at the right and bottom edges.
 fn output_tiles(m: &[f32], out: Shared, l: &Layer, rows: Range<usize>, bias: Option<&[f32]>) {
+    let job = Outputs { m, out, l, rows, bias };
     (0..l.c_out).into_par_iter().for_each(|o| {
         #[cfg(target_arch = "x86_64")]
         if avx2() {
             // SAFETY: the CPU has AVX2.
-            return unsafe { output_channel_avx2(m, out, l, rows.clone(), bias, o) };
+            return unsafe { output_channel_avx2(&job, o) };
         }
-        output_channel(m, out, l, rows.clone(), bias, o)
+        output_channel(&job, o)
     });
 }
 
 /// [`output_channel`] compiled for AVX2 (8-lane vectors).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn output_channel_avx2(
-    m: &[f32],
-    out: Shared,
-    l: &Layer,
-    rows: Range<usize>,
-    bias: Option<&[f32]>,
-    o: usize,
-) {
-    output_channel(m, out, l, rows, bias, o)
+unsafe fn output_channel_avx2(job: &Outputs, o: usize) {
+    output_channel(job, o)
 }
 
 /// Output channel `o` of [`output_tiles`].
 #[inline(always)]
-fn output_channel(
-    m: &[f32],
-    out: Shared,
-    l: &Layer,
-    rows: Range<usize>,
-    bias: Option<&[f32]>,
-    o: usize,
-) {
+fn output_channel(job: &Outputs, o: usize) {
+    let Outputs { m, out, l, ref rows, bias } = *job;
     let tiles = rows.len() * l.tx;
     let add = bias.map_or(0.0, |bias| bias[o]);
     let mo = &m[o * E * tiles..][..E * tiles];

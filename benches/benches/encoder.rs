@@ -1,6 +1,7 @@
 //! The paper's C8 equivariant encoder (1.33 M parameters, 3x76x76) on the CPU backend (flex):
-//! a training step (forward + backward) at batch 64 and inference of one image, both through
-//! the equivariant modules and through the exported plain-burn form (filters expanded once).
+//! a training step (forward + backward) at batch 64 and inference of one image through
+//! the equivariant modules, through the exported plain-burn form (filters expanded once) and
+//! through the prepared export (its 3x3 layers' Winograd filters transformed once as well).
 //! The `peers` bench times the same workloads against e2cnn + PyTorch in one run.
 
 use std::time::Duration;
@@ -23,6 +24,10 @@ fn bench(c: &mut Criterion) {
     let exported = enc.export();
     g.bench_function("inference_batch1_exported", |b| {
         b.iter(|| exported.forward(one.clone()).into_data())
+    });
+    let prepared = exported.prepare();
+    g.bench_function("inference_batch1_prepared", |b| {
+        b.iter(|| prepared.forward(one.clone()).into_data())
     });
     let ad = dev.clone().autodiff();
     let train = EquiResNetEncoderConfig::new().init(&ad).unwrap();

@@ -104,6 +104,10 @@ fn encoder_rows(python: &Path, scripts: &Path, unet_py: &Path, rows: &mut Vec<Ro
     let plain = median_ms(2, 10, || {
         exported.forward(one.clone()).into_data();
     });
+    let prepared = exported.prepare();
+    let laid_out = median_ms(2, 10, || {
+        prepared.forward(one.clone()).into_data();
+    });
     let peer_inf = field(&p, "equi_enc_infer_b1_ms");
     rows.push(Row {
         workload: "C8 encoder: inference, batch 1, equivariant modules".into(),
@@ -114,6 +118,11 @@ fn encoder_rows(python: &Path, scripts: &Path, unet_py: &Path, rows: &mut Vec<Ro
         workload: "C8 encoder: inference, batch 1, equi exported (peer: modules)".into(),
         peer_ms: peer_inf,
         equi_ms: plain,
+    });
+    rows.push(Row {
+        workload: "C8 encoder: inference, batch 1, equi exported, weights laid out once".into(),
+        peer_ms: peer_inf,
+        equi_ms: laid_out,
     });
 
     let ad = dev.clone().autodiff();

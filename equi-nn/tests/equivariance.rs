@@ -185,8 +185,26 @@ fn encoder_is_equivariant_and_its_export_matches() {
         let err = rel_err(lhs, rhs);
         assert!(err < 1e-5, "{g:?}: {err:.2e}");
     }
-    let exported = enc.export().forward(x);
-    let err = rel_err_2d(exported, y);
+    let exported = enc.export();
+    let err = rel_err_2d(exported.forward(x.clone()), y.clone());
+    assert!(err < 1e-5, "export differs by {err:.2e}");
+    let err = rel_err_2d(exported.prepare().forward(x), y);
+    assert!(err < 1e-5, "prepared export differs by {err:.2e}");
+}
+
+/// The paper's encoder at batch 1, the case the prepared export is for: Winograd on prepared
+/// filters in the 3x3 blocks, one product for the head (3x3 on its 3x3 map).
+#[test]
+fn paper_encoder_prepared_export_matches() {
+    let dev = device();
+    let enc = EquiResNetEncoderConfig::new().init(&dev).unwrap();
+    let x = random([1, 3, 76, 76], &dev);
+    let y = enc.encode(x.clone()).unwrap();
+    let exported = enc.export();
+    let plain = exported.forward(x.clone());
+    let err = rel_err_2d(exported.prepare().forward(x), plain.clone());
+    assert!(err < 1e-6, "prepared export differs from the export by {err:.2e}");
+    let err = rel_err_2d(plain, y);
     assert!(err < 1e-5, "export differs by {err:.2e}");
 }
 

@@ -32,7 +32,7 @@ use super::{FeatureRepresentation, ImageEncoder};
 use crate::error::NnError;
 use crate::field_type::FieldType;
 use crate::geometric_tensor::GeometricTensor;
-use crate::kernels::forward_conv2d;
+use crate::kernels::{forward_conv2d, PreparedConv2d};
 use crate::normalization::InnerBatchNorm;
 use crate::pointwise::{Nonlinearity, PointwiseNonlinearity};
 use crate::pooling::PointwiseMaxPool;
@@ -387,26 +387,66 @@ pub struct ExportedEquiResNet {
 impl ExportedEquiResNet {
     /// `[B, C, H, W] -> [B, features]`, the same function as the equivariant encoder.
     pub fn forward(&self, images: Tensor<4>) -> Tensor<2> {
+        self.forward_with(images, &|conv, x| forward_conv2d(conv, x))
+    }
+
+    /// The encoder with every convolution's weights laid out once ([`PreparedConv2d`]), for
+    /// inference on fixed weights: the same function as [`forward`](Self::forward).
+    pub fn prepare(&self) -> PreparedEquiResNet<'_> {
+        let mut convs = vec![&self.stem, &self.head];
+        for b in &self.blocks {
+            convs.extend([&b.conv1, &b.conv2].into_iter().chain(&b.skip));
+        }
+        PreparedEquiResNet {
+            exported: self,
+            convs: convs.into_iter().map(PreparedConv2d::new).collect(),
+        }
+    }
+
+    /// [`forward`](Self::forward) with `conv(layer, x)` for each of its convolutions.
+    fn forward_with(
+        &self,
+        images: Tensor<4>,
+        conv: &dyn Fn(&Conv2d, Tensor<4>) -> Tensor<4>,
+    ) -> Tensor<2> {
         let f = |x| self.nonlinearity.apply(x);
-        let mut x = f(forward_conv2d(&self.stem, images));
+        let mut x = f(conv(&self.stem, images));
         let keypoints = self.keypoints.as_ref().map(|k| k.forward(x.clone()));
         for (i, b) in self.blocks.iter().enumerate() {
             let shortcut = match &b.skip {
-                Some(s) => forward_conv2d(s, x.clone()),
+                Some(s) => conv(s, x.clone()),
                 None => x.clone(),
             };
-            x = f(forward_conv2d(&b.conv2, f(forward_conv2d(&b.conv1, x))) + shortcut);
+            x = f(conv(&b.conv2, f(conv(&b.conv1, x))) + shortcut);
             if (i + 1) % self.blocks_per_stage == 0 {
                 let k = self.pools[i / self.blocks_per_stage];
                 x = max_pool2d(x, MaxPoolOptions::new([k, k]));
             }
         }
-        let y = forward_conv2d(&self.head, x);
+        let y = conv(&self.head, x);
         let [b, c, _, _] = y.dims();
         let y = y.max_dims(&[2, 3]).reshape([b, c]);
         match keypoints {
             Some(k) => Tensor::cat(vec![y, k], 1),
             None => y,
         }
+    }
+}
+
+/// [`ExportedEquiResNet`] with its convolutions prepared ([`ExportedEquiResNet::prepare`]); it
+/// borrows the exported encoder, whose weights therefore stay as they were prepared.
+#[derive(Debug)]
+pub struct PreparedEquiResNet<'a> {
+    exported: &'a ExportedEquiResNet,
+    convs: Vec<PreparedConv2d<'a>>,
+}
+
+impl PreparedEquiResNet<'_> {
+    /// `[B, C, H, W] -> [B, features]`, the function of [`ExportedEquiResNet::forward`].
+    pub fn forward(&self, images: Tensor<4>) -> Tensor<2> {
+        self.exported.forward_with(images, &|conv, x| {
+            let prepared = self.convs.iter().find(|p| std::ptr::eq(p.conv(), conv));
+            prepared.expect("every convolution is prepared").forward(x)
+        })
     }
 }

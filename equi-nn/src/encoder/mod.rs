@@ -12,6 +12,7 @@ mod spatial_softmax;
 pub use attention_pool::{AttentionPool2d, AttentionPool2dConfig};
 pub use equi_resnet::{
     EquiResBlock, EquiResNetEncoder, EquiResNetEncoderConfig, ExportedEquiResNet,
+    PreparedEquiResNet,
 };
 pub use pretrained_fa::{
     PretrainedFaEncoder, PretrainedFaEncoderConfig, PretrainedTrunk, TrunkPooling,

@@ -5,7 +5,8 @@
 //!
 //! - [`conv2d`](mod@conv2d): convolution with a backward of matrix products; [`winograd`]: its
 //!   3x3 stride-1 forward (and input gradient) in 4/9 of the multiplications; [`tiled_conv`]:
-//!   the other forwards without im2col's full copy.
+//!   the other forwards without im2col's full copy; [`prepared_conv`]: a layer's forward with
+//!   its weights laid out once, for inference.
 //! - [`group_norm`](mod@group_norm): GroupNorm forward and backward in one pass each.
 //! - [`elu`](mod@elu): ELU as one pass, differentiated by [`slope_op`].
 //! - [`heap`]: [`keep_freed_memory`], the allocator setting that keeps tensor buffers off
@@ -19,6 +20,7 @@ pub mod conv2d;
 pub mod elu;
 pub mod group_norm;
 pub mod heap;
+pub mod prepared_conv;
 pub mod slope;
 pub mod tiled_conv;
 pub mod winograd;
@@ -30,6 +32,7 @@ pub use conv2d::{conv2d, forward_conv2d};
 pub use elu::elu;
 pub use group_norm::group_norm;
 pub use heap::keep_freed_memory;
+pub use prepared_conv::PreparedConv2d;
 pub use slope::slope_op;
 
 /// Whether `device` is a CPU backend (flex or ndarray, with or without autodiff), where host

@@ -111,19 +111,39 @@ impl Shared {
     }
 }
 
-/// The filters transformed: `U [E, C_out, C_in]`, `U[e][o][c] = (G w[o][c] G^T)_e`.
-fn filters(w: &[f32], c_out: usize, c_in: usize) -> Vec<f32> {
-    let mut u = vec![0f32; E * c_in * c_out];
-    let dst = Shared(u.as_mut_ptr());
-    (0..c_out).into_par_iter().for_each(|o| {
-        #[cfg(target_arch = "x86_64")]
-        if avx2() {
-            // SAFETY: the CPU has AVX2.
-            return unsafe { filter_row_avx2(w, c_out, c_in, o, dst) };
-        }
-        filter_row(w, c_out, c_in, o, dst)
-    });
-    u
+/// A layer's filters transformed once: `U [E, C_out, C_in]`, `U[e][o][c] = (G w[o][c] G^T)_e`.
+/// [`conv2d`] transforms them per call; a caller whose filters stay fixed over many calls (an
+/// exported encoder at inference) keeps one and calls [`conv2d_with`].
+#[derive(Debug, Clone)]
+pub struct Filters {
+    u: Vec<f32>,
+    c_out: usize,
+    c_in: usize,
+}
+
+impl Filters {
+    /// Transforms `w [C_out, C_in, 3, 3]` (row-major).
+    pub fn new(w: &[f32], w_shape: [usize; 4]) -> Self {
+        let [c_out, c_in, kh, kw] = w_shape;
+        assert_eq!((kh, kw), (3, 3), "Winograd F(2x2, 3x3) filters are 3x3");
+        assert_eq!(w.len(), c_out * c_in * 9, "filter values against their shape");
+        let mut u = vec![0f32; E * c_in * c_out];
+        let dst = Shared(u.as_mut_ptr());
+        (0..c_out).into_par_iter().for_each(|o| {
+            #[cfg(target_arch = "x86_64")]
+            if avx2() {
+                // SAFETY: the CPU has AVX2.
+                return unsafe { filter_row_avx2(w, c_out, c_in, o, dst) };
+            }
+            filter_row(w, c_out, c_in, o, dst)
+        });
+        Self { u, c_out, c_in }
+    }
+
+    /// `[C_out, C_in, 3, 3]`: the shape of the filters these were transformed from.
+    pub fn shape(&self) -> [usize; 4] {
+        [self.c_out, self.c_in, 3, 3]
+    }
 }
 
 /// [`filter_row`] compiled for AVX2 (8-lane vectors).
@@ -133,7 +153,7 @@ unsafe fn filter_row_avx2(w: &[f32], c_out: usize, c_in: usize, o: usize, dst: S
     filter_row(w, c_out, c_in, o, dst)
 }
 
-/// Output channel `o` of [`filters`]: row `o` of every `U_e`.
+/// Output channel `o` of [`Filters::new`]: row `o` of every `U_e`.
 #[inline(always)]
 fn filter_row(w: &[f32], c_out: usize, c_in: usize, o: usize, dst: Shared) {
     for c0 in (0..c_in).step_by(L) {
@@ -166,12 +186,23 @@ pub fn conv2d(
     bias: Option<&[f32]>,
     options: &ConvOptions<2>,
 ) -> Vec<f32> {
+    conv2d_with(x, x_shape, &Filters::new(w, w_shape), bias, options)
+}
+
+/// [`conv2d`] with the filters transformed beforehand ([`Filters::new`]).
+pub fn conv2d_with(
+    x: &[f32],
+    x_shape: [usize; 4],
+    filters: &Filters,
+    bias: Option<&[f32]>,
+    options: &ConvOptions<2>,
+) -> Vec<f32> {
     let [batch, c_in, h, wd] = x_shape;
-    let c_out = w_shape[0];
+    let (c_out, u) = (filters.c_out, &filters.u);
+    assert_eq!(c_in, filters.c_in, "input channels against the filters'");
     let p = options.padding[0].0;
     let (ho, wo) = (h + 2 * p - 2, wd + 2 * p - 2);
     let layer = Layer { c_in, c_out, h, w: wd, p, ho, wo, ty: ho.div_ceil(M), tx: wo.div_ceil(M) };
-    let u = filters(w, c_out, c_in);
     let mut out = vec![0f32; batch * c_out * ho * wo];
     // Tile rows (over all images) per chunk, so that its V and Mt stay within the budget.
     let rows = batch * layer.ty;
@@ -185,7 +216,7 @@ pub fn conv2d(
         let tiles = (r1 - r0) * layer.tx;
         let (v, m) = (&mut v[..c_in * E * tiles], &mut m[..c_out * E * tiles]);
         input_tiles(x, &layer, r0..r1, v);
-        products(v, &u, tiles, c_in, c_out, m);
+        products(v, u, tiles, c_in, c_out, m);
         output_tiles(m, dst, &layer, r0..r1, bias);
     }
     out

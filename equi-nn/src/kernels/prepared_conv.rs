@@ -1,0 +1,202 @@
+//! A `Conv2d` with its weights laid out once, for inference with fixed weights.
+//!
+//! [`forward_conv2d`] lays a layer's filters out on every call: Winograd's filter transform
+//! (16 values per channel pair, written and then read) is a third of the paper encoder's
+//! batch-1 time. [`PreparedConv2d`] does it once. It borrows its `Conv2d`, so the weights
+//! cannot change while it lives. Two cases are taken apart from [`forward_conv2d`] on flex f32:
+//! - layers that [`winograd::applies`] to and whose output is at least 2x2 (one whole tile):
+//!   [`winograd::conv2d_with`], the same bits as the unprepared Winograd path;
+//! - a kernel that covers its whole unpadded input (output 1x1: the paper encoder's head) is
+//!   the product `x [B, C_in k_h k_w] x w^T [C_in k_h k_w, C_out] + b`: one read of the weights
+//!   instead of a transform four times their size.
+//!
+//! Everything else, and every other backend, is [`forward_conv2d`].
+
+use burn::backend::tensor::FloatTensor;
+use burn::backend::{backend_extension, Backend, Flex, TensorMetadata};
+use burn::nn::conv::Conv2d;
+use burn::nn::PaddingConfig2d;
+use burn::tensor::ops::ConvOptions;
+use burn::tensor::{DType, Device, Shape, Tensor, TensorData};
+
+use super::{forward_conv2d, values_of, winograd};
+
+/// One layer's prepared Winograd filters, bias and options.
+#[derive(Debug, Clone)]
+pub struct WinogradLayer {
+    filters: winograd::Filters,
+    bias: Option<Vec<f32>>,
+    options: ConvOptions<2>,
+}
+
+/// [`winograd::conv2d_with`] as a flex operation.
+#[backend_extension(Flex)]
+pub trait PreparedConvBackend: Backend {
+    /// `[B, C_in, H, W] -> [B, C_out, H', W']` with `layer`'s filters and bias.
+    fn conv2d_winograd_prepared(x: FloatTensor<Self>, layer: &WinogradLayer) -> FloatTensor<Self> {
+        let xs = x.shape().dims::<4>();
+        let ws = layer.filters.shape();
+        let device = x.device();
+        let y = winograd::conv2d_with(
+            &values_of::<Self>(&x),
+            xs,
+            &layer.filters,
+            layer.bias.as_deref(),
+            &layer.options,
+        );
+        let [ho, wo] = super::tiled_conv::out_hw(xs, ws, &layer.options);
+        Self::float_from_data(TensorData::new(y, Shape::new([xs[0], ws[0], ho, wo])), &device)
+    }
+}
+
+impl PreparedConvBackend for Flex {}
+
+/// `conv`'s forward with its weights laid out once (see the module docs).
+#[derive(Debug)]
+pub struct PreparedConv2d<'a> {
+    conv: &'a Conv2d,
+    winograd: Option<WinogradLayer>,
+}
+
+/// `conv`'s padding as options (`None` for `Same`, which [`forward_conv2d`] leaves to burn).
+fn options_of(conv: &Conv2d) -> Option<ConvOptions<2>> {
+    let padding = match conv.padding {
+        PaddingConfig2d::Explicit(top, left, bottom, right) => [(top, bottom), (left, right)],
+        PaddingConfig2d::Valid => [(0, 0); 2],
+        PaddingConfig2d::Same => return None,
+    };
+    Some(ConvOptions::new_with_padding(conv.stride, padding, conv.dilation, conv.groups))
+}
+
+/// Whether `t` is an f32 tensor on flex without autodiff (device equality ignores autodiff).
+fn plain_flex_f32<const D: usize>(t: &Tensor<D>) -> bool {
+    let device = t.device();
+    device == Device::flex() && !device.is_autodiff() && t.dtype() == DType::F32
+}
+
+/// An f32 flex tensor's values (`None` elsewhere).
+fn flex_f32<const D: usize>(t: Tensor<D>) -> Option<Vec<f32>> {
+    plain_flex_f32(&t).then(|| t.into_data().to_vec::<f32>().expect("an f32 tensor's values"))
+}
+
+impl<'a> PreparedConv2d<'a> {
+    /// Lays out `conv`'s weights for the cases its shape allows (see the module docs).
+    pub fn new(conv: &'a Conv2d) -> Self {
+        let weight = conv.weight.val();
+        let ws = weight.dims();
+        let winograd = options_of(conv)
+            // The widest input the filters allow: whether Winograd applies then depends on the
+            // filters and options alone; `forward` checks the actual input.
+            .filter(|o| winograd::applies([1, ws[1], 8, 8], ws, o))
+            .and_then(|options| {
+                let w = flex_f32(weight)?;
+                let bias = conv.bias.as_ref().map(|b| flex_f32(b.val()));
+                Some(WinogradLayer {
+                    filters: winograd::Filters::new(&w, ws),
+                    bias: bias.map(|b| b.expect("a flex layer's bias is on flex")),
+                    options,
+                })
+            });
+        Self { conv, winograd }
+    }
+
+    /// The layer it was prepared from.
+    pub fn conv(&self) -> &'a Conv2d {
+        self.conv
+    }
+
+    /// `[B, C_in, H, W] -> [B, C_out, H', W']`, the function of `conv.forward`.
+    pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        let (xs, weight) = (x.dims(), self.conv.weight.val());
+        let ws = weight.dims();
+        let Some(options) = options_of(self.conv).filter(|_| plain_flex_f32(&x)) else {
+            return forward_conv2d(self.conv, x);
+        };
+        let [ho, wo] = super::tiled_conv::out_hw(xs, ws, &options);
+        if let Some(layer) = &self.winograd {
+            if winograd::applies(xs, ws, &options) && ho >= 2 && wo >= 2 {
+                return Tensor::from_dispatch(
+                    <burn::backend::Dispatch as PreparedConvBackend>::conv2d_winograd_prepared(
+                        x.into_dispatch(),
+                        layer,
+                    ),
+                );
+            }
+        }
+        let unpadded = options.padding == [(0, 0); 2] && options.groups == 1;
+        if unpadded && [xs[2], xs[3]] == [ws[2], ws[3]] {
+            // The kernel covers the input: one product (output [B, C_out, 1, 1]).
+            let [b, c_out] = [xs[0], ws[0]];
+            let k = ws[1] * ws[2] * ws[3];
+            let y = x.reshape([b, k]).matmul(weight.reshape([c_out, k]).transpose());
+            let y = match &self.conv.bias {
+                Some(bias) => y + bias.val().reshape([1, c_out]),
+                None => y,
+            };
+            return y.reshape([b, c_out, 1, 1]);
+        }
+        forward_conv2d(self.conv, x)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::kernels::testing::{differing_bits, max_rel, values};
+    use burn::nn::conv::Conv2dConfig;
+
+    fn host(t: Tensor<4>) -> Vec<f32> {
+        t.into_data().try_to_vec::<f32>().unwrap()
+    }
+
+    /// The prepared forward against `forward_conv2d`: the same bits where Winograd runs (its
+    /// code, its filters), within f32 rounding where the product replaces it.
+    #[test]
+    fn computes_the_layers_forward() {
+        let device = Device::flex();
+        // (input, output channels, kernel, padding): Winograd (72 and 9 px, the paper's widths),
+        // a 1x1 output (the paper's head, 3x3 on 3x3 unpadded), a 3x3 output (Winograd on two
+        // partial tiles), the stem's 5x5 (forward_conv2d) and a 1x1 shortcut.
+        let cases = [
+            ([1, 64, 12, 12], 64, 3, 1),
+            ([2, 128, 9, 9], 64, 3, 1),
+            ([1, 96, 3, 3], 80, 3, 0),
+            ([3, 64, 5, 5], 64, 3, 0),
+            ([1, 3, 16, 16], 16, 5, 0),
+            ([1, 64, 9, 9], 128, 1, 0),
+        ];
+        for (xs, c_out, k, p) in cases {
+            let conv = Conv2dConfig::new([xs[1], c_out], [k, k])
+                .with_padding(PaddingConfig2d::Explicit(p, p, p, p))
+                .init(&device);
+            let x = values(xs, 7, 1.0, &device);
+            let expected = host(forward_conv2d(&conv, x.clone()));
+            let prepared = PreparedConv2d::new(&conv);
+            let got = host(prepared.forward(x));
+            assert_eq!(got.len(), expected.len(), "{xs:?} k{k}");
+            let whole = [xs[2], xs[3]] == [k, k] && p == 0;
+            if whole {
+                let e = max_rel(&got, &expected);
+                assert!(e < 1e-5, "{xs:?} k{k}: {e:.2e}");
+            } else {
+                assert_eq!(differing_bits(&got, &expected), 0, "{xs:?} k{k} p{p}");
+            }
+            assert_eq!(prepared.winograd.is_some(), k == 3 && xs[1] >= 64 && c_out >= 64);
+        }
+    }
+
+    /// On the autodiff device the prepared layer is the plain forward, gradients included.
+    #[test]
+    fn autodiff_inputs_take_the_plain_forward() {
+        let device = Device::flex().autodiff();
+        let conv = Conv2dConfig::new([64, 64], [3, 3])
+            .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+            .init(&device);
+        let x = values([1, 64, 6, 6], 8, 1.0, &device).require_grad();
+        let prepared = PreparedConv2d::new(&conv);
+        assert!(prepared.winograd.is_none());
+        let y = prepared.forward(x.clone());
+        let grads = y.sum().backward();
+        assert_eq!(x.grad(&grads).unwrap().dims(), [1, 64, 6, 6]);
+    }
+}

@@ -1,5 +1,6 @@
 //! The paper's Pretrain + FA encoder on the CPU backend (flex): ResNet-18 trunk (GroupNorm)
-//! over the 8 rotations of a 76x76 crop, AttentionPool2d, regular Frame Averaging.
+//! over the 8 rotations of a 76x76 crop, AttentionPool2d, regular Frame Averaging; inference
+//! also with the trunk's convolutions prepared (`PretrainedFaEncoder::prepare`).
 //! The `peers` bench times the same workloads against PyTorch in one run.
 
 use std::time::Duration;
@@ -18,6 +19,10 @@ fn bench(c: &mut Criterion) {
     g.sample_size(10).measurement_time(Duration::from_secs(10));
     g.bench_function("inference_one_observation", |b| {
         b.iter(|| enc.encode(one.clone()).unwrap().into_data())
+    });
+    let prepared = enc.prepare();
+    g.bench_function("inference_one_observation_prepared", |b| {
+        b.iter(|| prepared.encode(one.clone()).unwrap().into_data())
     });
     let ad = dev.clone().autodiff();
     let train = PretrainedFaEncoderConfig::new().init(&ad).unwrap();

@@ -146,6 +146,15 @@ fn encoder_rows(python: &Path, scripts: &Path, unet_py: &Path, rows: &mut Vec<Ro
         peer_ms: field(&p, "resnet18_fa8_infer_b1_ms"),
         equi_ms: fa_inf,
     });
+    let fa_prepared = fa_enc.prepare();
+    let fa_laid_out = median_ms(2, 10, || {
+        fa_prepared.encode(obs.clone()).unwrap().into_data();
+    });
+    rows.push(Row {
+        workload: "FA8 ResNet-18: inference, one observation, weights laid out once".into(),
+        peer_ms: field(&p, "resnet18_fa8_infer_b1_ms"),
+        equi_ms: fa_laid_out,
+    });
     rows.push(Row {
         workload: "FA8 ResNet-18: training step, batch 64 (512 images)".into(),
         peer_ms: field(&p, "resnet18_fa8_train_step_ms"),

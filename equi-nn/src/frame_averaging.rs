@@ -62,12 +62,13 @@ impl<M: ImageEncoder> FrameAveraging<M> {
     }
 }
 
-impl<M: ImageEncoder> ImageEncoder for FrameAveraging<M> {
-    /// `[B, C, H, W] -> [B, D]` (`[B, D * N]` in stacked mode).
-    fn encode(&self, images: Tensor<4>) -> Result<Tensor<2>> {
+impl<M: ImageEncoder> FrameAveraging<M> {
+    /// [`encode`](ImageEncoder::encode) with `inner` in place of the wrapped module: a form of
+    /// it that computes the same function (its weights prepared for inference).
+    pub fn encode_with(&self, inner: &impl ImageEncoder, images: Tensor<4>) -> Result<Tensor<2>> {
         let n = self.group_order;
         let b = images.dims()[0];
-        let phi = self.inner.encode(self.copies(images))?;
+        let phi = inner.encode(self.copies(images))?;
         let d = phi.dims()[1];
         let per_copy = phi.reshape([n, b, d]);
         Ok(match self.mode {
@@ -89,6 +90,13 @@ impl<M: ImageEncoder> ImageEncoder for FrameAveraging<M> {
             }
             FrameAveragingMode::Stacked => per_copy.permute([1, 2, 0]).reshape([b, d * n]),
         })
+    }
+}
+
+impl<M: ImageEncoder> ImageEncoder for FrameAveraging<M> {
+    /// `[B, C, H, W] -> [B, D]` (`[B, D * N]` in stacked mode).
+    fn encode(&self, images: Tensor<4>) -> Result<Tensor<2>> {
+        self.encode_with(&self.inner, images)
     }
 
     fn output(&self) -> FeatureRepresentation {

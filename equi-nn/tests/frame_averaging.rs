@@ -268,3 +268,21 @@ fn pretrained_fa_encoder_is_equivariant_and_loads_torchvision_weights() {
     let e = train.encode(Tensor::zeros([1, 3, 76, 76], &d)).unwrap_err();
     assert!(e.to_string().contains("expected [batch, 3, 84, 84]"), "{e}");
 }
+
+/// The prepared FA8 ResNet-18 (Winograd filters transformed once) gives the encoder's bits: the
+/// 3x3 blocks run the same Winograd code on the same filters, the other layers the same paths.
+#[test]
+fn prepared_pretrained_fa_encoder_gives_the_same_features() {
+    use equi_nn::encoder::PretrainedFaEncoderConfig;
+    let d = dev();
+    let enc = PretrainedFaEncoderConfig::new().with_input_size(76).init(&d).unwrap();
+    let x = Tensor::<4>::random([1, 3, 76, 76], Distribution::Default, &d);
+    let y = enc.encode(x.clone()).unwrap().into_data().try_to_vec::<f32>().unwrap();
+    let prepared = enc.prepare();
+    assert_eq!(prepared.output(), enc.output());
+    let p = prepared.encode(x).unwrap().into_data().try_to_vec::<f32>().unwrap();
+    let differing = y.iter().zip(&p).filter(|(a, b)| a.to_bits() != b.to_bits()).count();
+    assert_eq!(differing, 0, "of {} features", y.len());
+    let e = prepared.encode(Tensor::zeros([1, 3, 84, 84], &d)).unwrap_err();
+    assert!(e.to_string().contains("expected [batch, 3, 76, 76]"), "{e}");
+}

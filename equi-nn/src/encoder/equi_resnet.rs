@@ -32,7 +32,7 @@ use super::{FeatureRepresentation, ImageEncoder};
 use crate::error::NnError;
 use crate::field_type::FieldType;
 use crate::geometric_tensor::GeometricTensor;
-use crate::kernels::{forward_conv2d, PreparedConv2d};
+use crate::kernels::{forward_conv2d, PreparedConvs};
 use crate::normalization::InnerBatchNorm;
 use crate::pointwise::{Nonlinearity, PointwiseNonlinearity};
 use crate::pooling::PointwiseMaxPool;
@@ -390,17 +390,14 @@ impl ExportedEquiResNet {
         self.forward_with(images, &|conv, x| forward_conv2d(conv, x))
     }
 
-    /// The encoder with every convolution's weights laid out once ([`PreparedConv2d`]), for
+    /// The encoder with every convolution's weights laid out once ([`PreparedConv2d`](crate::kernels::PreparedConv2d)), for
     /// inference on fixed weights: the same function as [`forward`](Self::forward).
     pub fn prepare(&self) -> PreparedEquiResNet<'_> {
         let mut convs = vec![&self.stem, &self.head];
         for b in &self.blocks {
             convs.extend([&b.conv1, &b.conv2].into_iter().chain(&b.skip));
         }
-        PreparedEquiResNet {
-            exported: self,
-            convs: convs.into_iter().map(PreparedConv2d::new).collect(),
-        }
+        PreparedEquiResNet { exported: self, convs: PreparedConvs::new(convs) }
     }
 
     /// [`forward`](Self::forward) with `conv(layer, x)` for each of its convolutions.
@@ -438,15 +435,12 @@ impl ExportedEquiResNet {
 #[derive(Debug)]
 pub struct PreparedEquiResNet<'a> {
     exported: &'a ExportedEquiResNet,
-    convs: Vec<PreparedConv2d<'a>>,
+    convs: PreparedConvs<'a>,
 }
 
 impl PreparedEquiResNet<'_> {
     /// `[B, C, H, W] -> [B, features]`, the function of [`ExportedEquiResNet::forward`].
     pub fn forward(&self, images: Tensor<4>) -> Tensor<2> {
-        self.exported.forward_with(images, &|conv, x| {
-            let prepared = self.convs.iter().find(|p| std::ptr::eq(p.conv(), conv));
-            prepared.expect("every convolution is prepared").forward(x)
-        })
+        self.exported.forward_with(images, &|conv, x| self.convs.forward(conv, x))
     }
 }

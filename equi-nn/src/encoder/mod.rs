@@ -15,7 +15,8 @@ pub use equi_resnet::{
     PreparedEquiResNet,
 };
 pub use pretrained_fa::{
-    PretrainedFaEncoder, PretrainedFaEncoderConfig, PretrainedTrunk, TrunkPooling,
+    PreparedFaEncoder, PretrainedFaEncoder, PretrainedFaEncoderConfig, PretrainedTrunk,
+    TrunkPooling,
 };
 pub use regular_keypoints::{ExportedRegularKeypoints, RegularKeypoints};
 pub use resnet::{BasicBlock, Downsample, Norm, NormKind, ResNet, ResNetConfig};

@@ -16,6 +16,7 @@ use super::spatial_softmax::SpatialSoftmax;
 use super::{FeatureRepresentation, ImageEncoder};
 use crate::error::NnError;
 use crate::frame_averaging::{FrameAveraging, FrameAveragingMode};
+use crate::kernels::PreparedConvs;
 
 /// How the trunk's feature map is pooled.
 #[derive(Config, Debug, Copy, PartialEq, Eq)]
@@ -70,19 +71,30 @@ pub struct PretrainedTrunk {
 const IMAGENET_MEAN: [f32; 3] = [0.485, 0.456, 0.406];
 const IMAGENET_STD: [f32; 3] = [0.229, 0.224, 0.225];
 
-impl ImageEncoder for PretrainedTrunk {
-    /// `[B, 3, H, W]` in [0, 1] -> `[B, features]`.
-    fn encode(&self, images: Tensor<4>) -> crate::Result<Tensor<2>> {
+impl PretrainedTrunk {
+    /// [`encode`](ImageEncoder::encode) with `trunk` in place of the ResNet's trunk.
+    fn encode_with(
+        &self,
+        images: Tensor<4>,
+        trunk: impl Fn(Tensor<4>) -> Tensor<4>,
+    ) -> crate::Result<Tensor<2>> {
         let d = images.device();
         let mean =
             Tensor::<4>::from_data(TensorData::new(IMAGENET_MEAN.to_vec(), [1, 3, 1, 1]), &d);
         let std = Tensor::<4>::from_data(TensorData::new(IMAGENET_STD.to_vec(), [1, 3, 1, 1]), &d);
-        let map = self.resnet.trunk((images - mean) / std);
+        let map = trunk((images - mean) / std);
         if let Some(att) = &self.attention {
             return att.forward(map);
         }
         let (keypoints, linear) = self.keypoints.as_ref().expect("one pooling is set");
         Ok(linear.forward(keypoints.forward(map)))
+    }
+}
+
+impl ImageEncoder for PretrainedTrunk {
+    /// `[B, 3, H, W]` in [0, 1] -> `[B, features]`.
+    fn encode(&self, images: Tensor<4>) -> crate::Result<Tensor<2>> {
+        self.encode_with(images, |x| self.resnet.trunk(x))
     }
 
     fn output(&self) -> FeatureRepresentation {
@@ -174,9 +186,9 @@ impl PretrainedFaEncoder {
     }
 }
 
-impl ImageEncoder for PretrainedFaEncoder {
-    /// `[B, 3, S, S]` in [0, 1] -> `[B, features]`, regular fields of C_N.
-    fn encode(&self, images: Tensor<4>) -> crate::Result<Tensor<2>> {
+impl PretrainedFaEncoder {
+    /// The input checked against the configured size, then cropped.
+    fn checked_crop(&self, images: Tensor<4>) -> crate::Result<Tensor<4>> {
         let d = images.dims();
         if d[1] != 3 || d[2] != self.input_size || d[3] != self.input_size {
             return Err(NnError::Shape {
@@ -184,10 +196,64 @@ impl ImageEncoder for PretrainedFaEncoder {
                 reason: format!("images {d:?}, expected [batch, 3, {0}, {0}]", self.input_size),
             });
         }
-        self.fa.encode(self.crop(images))
+        Ok(self.crop(images))
+    }
+
+    /// The encoder with the trunk's convolutions prepared for inference on fixed weights
+    /// ([`ResNet::prepare`]): the same function as [`encode`](ImageEncoder::encode).
+    pub fn prepare(&self) -> PreparedFaEncoder<'_> {
+        let trunk = &self.fa.inner;
+        PreparedFaEncoder {
+            encoder: self,
+            trunk: PreparedTrunk { trunk, convs: trunk.resnet.prepare() },
+        }
+    }
+}
+
+impl ImageEncoder for PretrainedFaEncoder {
+    /// `[B, 3, S, S]` in [0, 1] -> `[B, features]`, regular fields of C_N.
+    fn encode(&self, images: Tensor<4>) -> crate::Result<Tensor<2>> {
+        self.fa.encode(self.checked_crop(images)?)
     }
 
     fn output(&self) -> FeatureRepresentation {
         self.fa.output()
+    }
+}
+
+/// [`PretrainedTrunk`] with its ResNet's convolutions prepared.
+#[derive(Debug)]
+struct PreparedTrunk<'a> {
+    trunk: &'a PretrainedTrunk,
+    convs: PreparedConvs<'a>,
+}
+
+impl ImageEncoder for PreparedTrunk<'_> {
+    fn encode(&self, images: Tensor<4>) -> crate::Result<Tensor<2>> {
+        self.trunk.encode_with(images, |x| self.trunk.resnet.prepared_trunk(&self.convs, x))
+    }
+
+    fn output(&self) -> FeatureRepresentation {
+        self.trunk.output()
+    }
+}
+
+/// [`PretrainedFaEncoder`] with the trunk's convolutions prepared
+/// ([`PretrainedFaEncoder::prepare`]); it borrows the encoder, whose weights therefore stay as
+/// they were prepared.
+#[derive(Debug)]
+pub struct PreparedFaEncoder<'a> {
+    encoder: &'a PretrainedFaEncoder,
+    trunk: PreparedTrunk<'a>,
+}
+
+impl ImageEncoder for PreparedFaEncoder<'_> {
+    /// `[B, 3, S, S]` in [0, 1] -> `[B, features]`, as [`PretrainedFaEncoder`]'s.
+    fn encode(&self, images: Tensor<4>) -> crate::Result<Tensor<2>> {
+        self.encoder.fa.encode_with(&self.trunk, self.encoder.checked_crop(images)?)
+    }
+
+    fn output(&self) -> FeatureRepresentation {
+        self.encoder.output()
     }
 }

@@ -11,7 +11,10 @@ use burn::config::Config;
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 
-use crate::kernels::forward_conv2d;
+use crate::kernels::{forward_conv2d, PreparedConvs};
+
+/// A convolution's forward: `forward_conv2d` or a prepared layer's.
+type Conv<'c> = dyn Fn(&Conv2d, Tensor<4>) -> Tensor<4> + 'c;
 use burn::nn::{
     BatchNorm, BatchNormConfig, GroupNorm, GroupNormConfig, Linear, LinearConfig, PaddingConfig2d,
 };
@@ -104,13 +107,14 @@ impl BasicBlock {
         }
     }
 
-    fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+    /// The block with `conv(layer, x)` for each of its convolutions.
+    fn forward_with(&self, x: Tensor<4>, conv: &Conv) -> Tensor<4> {
         let shortcut = match &self.downsample {
-            Some(d) => d.bn.forward(forward_conv2d(&d.conv, x.clone())),
+            Some(d) => d.bn.forward(conv(&d.conv, x.clone())),
             None => x.clone(),
         };
-        let h = relu(self.bn1.forward(forward_conv2d(&self.conv1, x)));
-        relu(self.bn2.forward(forward_conv2d(&self.conv2, h)) + shortcut)
+        let h = relu(self.bn1.forward(conv(&self.conv1, x)));
+        relu(self.bn2.forward(conv(&self.conv2, h)) + shortcut)
     }
 }
 
@@ -213,12 +217,32 @@ impl ResNet {
     /// The trunk without pooling or fc: `[B, C, H, W] -> [B, 8 width, H/32, W/32]` (512x3x3
     /// for a 76x76 ResNet-18 input).
     pub fn trunk(&self, x: Tensor<4>) -> Tensor<4> {
-        let x = relu(self.bn1.forward(forward_conv2d(&self.conv1, x)));
+        self.trunk_with(x, &|conv, x| forward_conv2d(conv, x))
+    }
+
+    /// The trunk's convolutions prepared for inference on fixed weights ([`PreparedConvs`]); it
+    /// borrows the network, whose weights therefore stay as they were prepared.
+    pub fn prepare(&self) -> PreparedConvs<'_> {
+        let blocks = [&self.layer1, &self.layer2, &self.layer3, &self.layer4].into_iter().flatten();
+        let convs = blocks.flat_map(|b| {
+            [&b.conv1, &b.conv2].into_iter().chain(b.downsample.as_ref().map(|d| &d.conv))
+        });
+        PreparedConvs::new(std::iter::once(&self.conv1).chain(convs))
+    }
+
+    /// [`trunk`](Self::trunk) with the convolutions of [`prepare`](Self::prepare).
+    pub fn prepared_trunk(&self, prepared: &PreparedConvs, x: Tensor<4>) -> Tensor<4> {
+        self.trunk_with(x, &|conv, x| prepared.forward(conv, x))
+    }
+
+    /// [`trunk`](Self::trunk) with `conv(layer, x)` for each of its convolutions.
+    fn trunk_with(&self, x: Tensor<4>, conv: &Conv) -> Tensor<4> {
+        let x = relu(self.bn1.forward(conv(&self.conv1, x)));
         let mut x =
             max_pool2d(x, MaxPoolOptions::new([3, 3]).with_stride([2, 2]).with_padding([1, 1]));
         for stage in [&self.layer1, &self.layer2, &self.layer3, &self.layer4] {
             for block in stage {
-                x = block.forward(x);
+                x = block.forward_with(x, conv);
             }
         }
         x

@@ -32,7 +32,7 @@ pub use conv2d::{conv2d, forward_conv2d};
 pub use elu::elu;
 pub use group_norm::group_norm;
 pub use heap::keep_freed_memory;
-pub use prepared_conv::PreparedConv2d;
+pub use prepared_conv::{PreparedConv2d, PreparedConvs};
 pub use slope::slope_op;
 
 /// Whether `device` is a CPU backend (flex or ndarray, with or without autodiff), where host

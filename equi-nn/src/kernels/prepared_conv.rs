@@ -76,7 +76,7 @@ fn plain_flex_f32<const D: usize>(t: &Tensor<D>) -> bool {
 
 /// An f32 flex tensor's values (`None` elsewhere).
 fn flex_f32<const D: usize>(t: Tensor<D>) -> Option<Vec<f32>> {
-    plain_flex_f32(&t).then(|| t.into_data().to_vec::<f32>().expect("an f32 tensor's values"))
+    plain_flex_f32(&t).then(|| t.into_data().try_to_vec::<f32>().expect("an f32 tensor's values"))
 }
 
 impl<'a> PreparedConv2d<'a> {
@@ -136,6 +136,29 @@ impl<'a> PreparedConv2d<'a> {
             return y.reshape([b, c_out, 1, 1]);
         }
         forward_conv2d(self.conv, x)
+    }
+}
+
+/// The prepared forms of a module's convolutions, found by the layer they were prepared from
+/// (a module's forward runs with `|conv, x| prepared.forward(conv, x)` in place of
+/// [`forward_conv2d`]).
+#[derive(Debug)]
+pub struct PreparedConvs<'a> {
+    convs: Vec<PreparedConv2d<'a>>,
+}
+
+impl<'a> PreparedConvs<'a> {
+    /// Prepares each of `convs`.
+    pub fn new(convs: impl IntoIterator<Item = &'a Conv2d>) -> Self {
+        Self { convs: convs.into_iter().map(PreparedConv2d::new).collect() }
+    }
+
+    /// `conv`'s prepared forward; [`forward_conv2d`] for a layer that was not prepared.
+    pub fn forward(&self, conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
+        match self.convs.iter().find(|p| std::ptr::eq(p.conv, conv)) {
+            Some(p) => p.forward(x),
+            None => forward_conv2d(conv, x),
+        }
     }
 }
 

@@ -6,7 +6,8 @@
 //! - input gradient (stride 1, dilation 1, one group): `dx = dy * flip(w)^T`, a forward
 //!   convolution with padding `k - 1 - p`, the filter flipped in space and its channels swapped;
 //! - weight gradient (one group): `dw = dy [C_out, n H'W'] x cols^T [n H'W', C_in k_h k_w]`, one
-//!   matrix product per chunk of `n` images over their im2col patches.
+//!   matrix product per chunk of `n` images over their im2col patches (on flex f32 built on the
+//!   host by [`weight_grad`](mod@weight_grad), without burn's permutes and copies).
 //!
 //! Smaller layers and other cases keep burn's backward, computed as burn does. On flex f32 the
 //! forward convolutions (the layer's, the input gradient's, the swapped one of burn's weight
@@ -30,7 +31,7 @@ use burn::tensor::ops::ConvOptions;
 use burn::tensor::{DType, Shape, Slice, Tensor, TensorData};
 use std::any::TypeId;
 
-use super::{is_cpu, tiled_conv, values_of, winograd};
+use super::{is_cpu, tiled_conv, values_of, weight_grad, winograd};
 
 /// Below about 2^30 multiply-adds (the CPU preset's layers at batch 16: 4e7 to 5e7) burn's
 /// backward is as fast or faster: the products' copies cost more than they save there. The
@@ -267,7 +268,8 @@ fn input_grad<B: Backend>(
 }
 
 /// `dw[o, c, i, j] = sum_{b, y, x} dy[b, o, y, x] x_pad[b, c, s y + d i, s x + d j]` as one matrix
-/// product per chunk of images; burn's backward for grouped convolutions and empty batches.
+/// product per chunk of images ([`weight_grad`](mod@weight_grad)'s on flex f32); burn's backward
+/// for grouped convolutions and empty batches.
 fn weight_grad<B: Backend>(
     x: FloatTensor<B>,
     weight: FloatTensor<B>,
@@ -277,6 +279,12 @@ fn weight_grad<B: Backend>(
     let batch = x.shape().dims::<4>()[0];
     if options.groups != 1 || batch == 0 {
         return B::conv2d_weight_backward(x, weight, grad, options);
+    }
+    if TypeId::of::<B>() == TypeId::of::<Flex>() && x.dtype() == DType::F32 {
+        let (xs, ws, gs) = (x.shape().dims(), weight.shape().dims(), grad.shape().dims());
+        let (xv, gv) = (values_of::<B>(&x), values_of::<B>(&grad));
+        let dw = weight_grad::conv2d_weight_grad(&xv, xs, &gv, gs, ws, &options);
+        return B::float_from_data(TensorData::new(dw, Shape::new(ws)), &x.device());
     }
     let [c_out, c_in, kh, kw] = weight.shape().dims();
     let [_, _, ho, wo] = grad.shape().dims();

@@ -11,7 +11,7 @@
 //!
 //! burn's tensors reach the same products only through copies: the input and the gradient
 //! permuted channels first, the patches sliced, concatenated and transposed; in the paper
-//! encoder's training step those copies took about a sixth of the time.
+//! encoder's training step those copies took about a seventh of the time.
 
 use burn::tensor::ops::ConvOptions;
 use rayon::prelude::*;

@@ -17,7 +17,7 @@ use burn::tensor::ops::ConvOptions;
 use rayon::prelude::*;
 
 /// The inner size of each product that a group of images reaches at least.
-const INNER: usize = 512;
+pub const INNER: usize = 512;
 
 /// `dw` for `x [B, C_in, H, W]` and `dy [B, C_out, H', W']` (row-major) of a one-group
 /// convolution with filters of shape `w_shape`; returns `[C_out, C_in, k_h, k_w]` row-major.
@@ -171,16 +171,11 @@ impl Geometry {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::kernels::testing::max_rel;
+    use crate::kernels::testing::{max_rel, values};
+    use burn::tensor::Device;
 
-    fn values(n: usize, seed: u64) -> Vec<f32> {
-        let mut s = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-        (0..n)
-            .map(|_| {
-                s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-                (s >> 40) as f32 / (1u64 << 24) as f32 - 0.5
-            })
-            .collect()
+    fn host<const D: usize>(shape: [usize; D], seed: u64) -> Vec<f32> {
+        values(shape, seed, 0.5, &Device::flex()).into_data().try_to_vec::<f32>().unwrap()
     }
 
     /// The sum of the module docs in f64.
@@ -237,8 +232,7 @@ mod tests {
             let out = |n: usize| (n + 2 * p - d * (k - 1) - 1) / s + 1;
             let gs = [xs[0], c_out, out(xs[2]), out(xs[3])];
             let ws = [c_out, xs[1], k, k];
-            let x = values(xs.iter().product(), 1);
-            let dy = values(gs.iter().product(), 2);
+            let (x, dy) = (host(xs, 1), host(gs, 2));
             let ours = conv2d_weight_grad(&x, xs, &dy, gs, ws, &options);
             let reference = direct(&x, xs, &dy, gs, ws, &options);
             let e = max_rel(&ours, &reference);

@@ -391,13 +391,21 @@ fn multiply_adds(x: &[usize; 4], weight: &[usize; 4], options: &ConvOptions<2>) 
 /// `conv.forward(x)` through [`conv2d`] for explicit or no padding (the same output, this
 /// module's CPU backward); burn's `forward` for `Same` padding.
 pub fn forward_conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
+    let Some(options) = options_of(conv) else {
+        return conv.forward(x);
+    };
+    conv2d(x, conv.weight.val(), conv.bias.as_ref().map(|b| b.val()), options)
+}
+
+/// `conv`'s stride, padding, dilation and groups as options (`None` for `Same` padding, whose
+/// sides depend on the input).
+pub(crate) fn options_of(conv: &Conv2d) -> Option<ConvOptions<2>> {
     let padding = match conv.padding {
         PaddingConfig2d::Explicit(top, left, bottom, right) => [(top, bottom), (left, right)],
         PaddingConfig2d::Valid => [(0, 0); 2],
-        PaddingConfig2d::Same => return conv.forward(x),
+        PaddingConfig2d::Same => return None,
     };
-    let options = ConvOptions::new_with_padding(conv.stride, padding, conv.dilation, conv.groups);
-    conv2d(x, conv.weight.val(), conv.bias.as_ref().map(|b| b.val()), options)
+    Some(ConvOptions::new_with_padding(conv.stride, padding, conv.dilation, conv.groups))
 }
 
 #[cfg(test)]

@@ -15,10 +15,10 @@
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{backend_extension, Backend, Flex, TensorMetadata};
 use burn::nn::conv::Conv2d;
-use burn::nn::PaddingConfig2d;
 use burn::tensor::ops::ConvOptions;
 use burn::tensor::{DType, Device, Shape, Tensor, TensorData};
 
+use super::conv2d::options_of;
 use super::{forward_conv2d, values_of, winograd};
 
 /// One layer's prepared Winograd filters, bias and options.
@@ -58,16 +58,6 @@ pub struct PreparedConv2d<'a> {
     winograd: Option<WinogradLayer>,
 }
 
-/// `conv`'s padding as options (`None` for `Same`, which [`forward_conv2d`] leaves to burn).
-fn options_of(conv: &Conv2d) -> Option<ConvOptions<2>> {
-    let padding = match conv.padding {
-        PaddingConfig2d::Explicit(top, left, bottom, right) => [(top, bottom), (left, right)],
-        PaddingConfig2d::Valid => [(0, 0); 2],
-        PaddingConfig2d::Same => return None,
-    };
-    Some(ConvOptions::new_with_padding(conv.stride, padding, conv.dilation, conv.groups))
-}
-
 /// Whether `t` is an f32 tensor on flex without autodiff (device equality ignores autodiff).
 fn plain_flex_f32<const D: usize>(t: &Tensor<D>) -> bool {
     let device = t.device();
@@ -98,11 +88,6 @@ impl<'a> PreparedConv2d<'a> {
                 })
             });
         Self { conv, winograd }
-    }
-
-    /// The layer it was prepared from.
-    pub fn conv(&self) -> &'a Conv2d {
-        self.conv
     }
 
     /// `[B, C_in, H, W] -> [B, C_out, H', W']`, the function of `conv.forward`.
@@ -167,6 +152,7 @@ mod tests {
     use super::*;
     use crate::kernels::testing::{differing_bits, max_rel, values};
     use burn::nn::conv::Conv2dConfig;
+    use burn::nn::PaddingConfig2d;
 
     fn host(t: Tensor<4>) -> Vec<f32> {
         t.into_data().try_to_vec::<f32>().unwrap()

@@ -24,7 +24,7 @@ use std::time::Instant;
 use burn::module::Module;
 use burn::tensor::{Device, Distribution, Tensor};
 use diffusion::kernels::HostWeights;
-use diffusion::policy::ObservationBatch;
+use diffusion::policy::{ObservationBatch, SamplingWeights};
 use diffusion::unet::UnetConvs;
 use equi_nn::encoder::{EquiResNetEncoderConfig, ImageEncoder, PretrainedFaEncoderConfig};
 use mimicgen_policy::config::{Preset, RunConfig, SamplerKind};
@@ -177,7 +177,8 @@ fn train_step_ms(encoder: &impl ImageEncoder, ad: &Device, reps: usize) -> f64 {
 enum Weights {
     /// Laid out per chunk, as a lone `sample_horizon` call does.
     PerChunk,
-    /// Laid out once for every chunk, as `serve` does, in this precision.
+    /// The encoder and the U-Net laid out once for every chunk, as `serve` does, the U-Net in
+    /// this precision.
     Once(HostWeights),
 }
 
@@ -212,11 +213,14 @@ fn chunk_rows(python: &Path, scripts: &Path, unet_py: &Path, rows: &mut Vec<Row>
                 policy.sample_horizon_in_parts(&obs, parts).unwrap().into_data();
             });
         };
-        let convs = UnetConvs::of(&policy.unet).unwrap().with_host_weights(precision);
         let noise: Vec<Tensor<3>> = (0..policy.noised_steps()).map(|_| draw(batch)).collect();
+        let exported = policy.encoder.export();
+        let encoder = exported.prepare();
+        let unet = UnetConvs::of(&policy.unet).unwrap().with_host_weights(precision);
+        let weights = SamplingWeights { unet, encoder: &encoder };
         median_ms(warm, reps, || {
             policy
-                .sample_horizon_with(&convs, &obs, draw(batch), &noise, parts)
+                .sample_horizon_with(&weights, &obs, draw(batch), &noise, parts)
                 .unwrap()
                 .into_data();
         })
@@ -255,8 +259,9 @@ fn chunk_rows(python: &Path, scripts: &Path, unet_py: &Path, rows: &mut Vec<Row>
     // What bf16 weights change: the same observation and noise through both.
     let (o, x) = (obs(1), draw(1));
     let sample = |precision| {
-        let convs = UnetConvs::of(&ddim.unet).unwrap().with_host_weights(precision);
-        let y = ddim.sample_horizon_with(&convs, &o, x.clone(), &[], 1).unwrap();
+        let unet = UnetConvs::of(&ddim.unet).unwrap().with_host_weights(precision);
+        let weights = SamplingWeights { unet, encoder: &ddim.encoder };
+        let y = ddim.sample_horizon_with(&weights, &o, x.clone(), &[], 1).unwrap();
         y.into_data().as_slice::<f32>().unwrap().to_vec()
     };
     let (a, b) = (sample(HostWeights::F32), sample(HostWeights::Bf16));

@@ -115,6 +115,17 @@ pub fn part_bounds(b: usize, parts: usize) -> impl Iterator<Item = (usize, usize
     (0..parts).map(move |k| (k * b / parts, (k + 1) * b / parts - k * b / parts))
 }
 
+/// What sampling reads that stays fixed across chunks, laid out once by a server or an
+/// evaluation: the U-Net's weights as its products read them, and the encoder of the global
+/// condition, the policy's own or an inference form of it with the same function (e.g. its
+/// filters expanded and laid out once).
+pub struct SamplingWeights<'a> {
+    /// The U-Net's convolutions ([`DiffusionPolicy::unet_convs`]).
+    pub unet: UnetConvs,
+    /// The image encoder.
+    pub encoder: &'a (dyn ImageEncoder + Sync),
+}
+
 /// The diffusion policy (see the module docs).
 #[derive(Module, Debug)]
 pub struct DiffusionPolicy<E> {
@@ -257,6 +268,16 @@ impl<E: ImageEncoder + Module> DiffusionPolicy<E> {
 
     /// The U-Net's global condition for an observation batch: `[B, n_obs * (F + P)]`.
     pub fn global_condition(&self, obs: &ObservationBatch) -> crate::Result<Tensor<2>> {
+        self.global_condition_with(&self.encoder, obs)
+    }
+
+    /// [`global_condition`](Self::global_condition) with `encoder` in place of the policy's
+    /// (one with the same function and output).
+    pub fn global_condition_with(
+        &self,
+        encoder: &dyn ImageEncoder,
+        obs: &ObservationBatch,
+    ) -> crate::Result<Tensor<2>> {
         let [b, n, c, h, w] = obs.images.dims();
         let [pb, pn, p] = obs.proprio.dims();
         if n != self.n_obs_steps || pb != b || pn != n || p != self.proprio_dim {
@@ -273,8 +294,7 @@ impl<E: ImageEncoder + Module> DiffusionPolicy<E> {
         }
         check_finite("DiffusionPolicy images", &obs.images)?;
         check_finite("DiffusionPolicy proprio", &obs.proprio)?;
-        let feats = self
-            .encoder
+        let feats = encoder
             .encode(obs.images.clone().reshape([b * n, c, h, w]))
             .map_err(|e| shape_err("DiffusionPolicy encoder", e.to_string()))?;
         let f = feats.dims()[1];
@@ -379,19 +399,41 @@ impl<E: ImageEncoder + Module> DiffusionPolicy<E> {
     where
         E: Sync,
     {
+        self.sample_horizon_drawn(&self.sampling_weights()?, obs, parts)
+    }
+
+    /// [`sample_horizon_in_parts`](Self::sample_horizon_in_parts) with `weights` laid out
+    /// beforehand.
+    pub fn sample_horizon_drawn(
+        &self,
+        weights: &SamplingWeights,
+        obs: &ObservationBatch,
+        parts: usize,
+    ) -> crate::Result<Tensor<3>>
+    where
+        E: Sync,
+    {
         let b = obs.batch_size()?;
         let device = obs.images.device();
         let shape = [b, self.horizon, self.action_dim];
         let draw = || Tensor::<3>::random(shape, Distribution::Normal(0.0, 1.0), &device);
         let x = draw();
         let step_noise: Vec<Tensor<3>> = (0..self.noised_steps()).map(|_| draw()).collect();
-        self.sample_horizon_from(obs, x, &step_noise, parts)
+        self.sample_horizon_with(weights, obs, x, &step_noise, parts)
     }
 
     /// The U-Net's weights as sampling lays them out: `UnetConvs::of(&self.unet)` with the
     /// configured [`HostWeights`].
     pub fn unet_convs(&self) -> crate::Result<UnetConvs> {
         Ok(UnetConvs::of(&self.unet)?.with_host_weights(self.host_weights))
+    }
+
+    /// The policy's own [`SamplingWeights`]: [`unet_convs`](Self::unet_convs) and its encoder.
+    pub fn sampling_weights(&self) -> crate::Result<SamplingWeights<'_>>
+    where
+        E: Sync,
+    {
+        Ok(SamplingWeights { unet: self.unet_convs()?, encoder: &self.encoder })
     }
 
     /// DDPM's steps that add noise (every one but the last); 0 for DDIM (eta 0).
@@ -414,15 +456,14 @@ impl<E: ImageEncoder + Module> DiffusionPolicy<E> {
     where
         E: Sync,
     {
-        self.sample_horizon_with(&self.unet_convs()?, obs, x, step_noise, parts)
+        self.sample_horizon_with(&self.sampling_weights()?, obs, x, step_noise, parts)
     }
 
-    /// [`sample_horizon_from`](Self::sample_horizon_from) with the U-Net's weights laid out
-    /// beforehand ([`unet_convs`](Self::unet_convs)), as a server does once for all its chunks;
-    /// every part of the batch reads the same copy.
+    /// [`sample_horizon_from`](Self::sample_horizon_from) with `weights` laid out beforehand,
+    /// as a server does once for all its chunks; every part of the batch reads the same copy.
     pub fn sample_horizon_with(
         &self,
-        convs: &UnetConvs,
+        weights: &SamplingWeights,
         obs: &ObservationBatch,
         x: Tensor<3>,
         step_noise: &[Tensor<3>],
@@ -455,7 +496,7 @@ impl<E: ImageEncoder + Module> DiffusionPolicy<E> {
             .collect();
         let mut denoised = jobs
             .into_par_iter()
-            .map(|(obs, x, noise)| self.denoise(convs, &obs, x, noise))
+            .map(|(obs, x, noise)| self.denoise(weights, &obs, x, noise))
             .collect::<crate::Result<Vec<_>>>()?;
         let x = if denoised.len() == 1 { denoised.remove(0) } else { Tensor::cat(denoised, 0) };
         self.action_normalizer.unnormalize(x)
@@ -465,12 +506,13 @@ impl<E: ImageEncoder + Module> DiffusionPolicy<E> {
     /// `step_noise` (one `[B, horizon, A]` per step but the last) or DDIM (eta 0).
     fn denoise(
         &self,
-        convs: &UnetConvs,
+        weights: &SamplingWeights,
         obs: &ObservationBatch,
         mut x: Tensor<3>,
         step_noise: Vec<Tensor<3>>,
     ) -> crate::Result<Tensor<3>> {
-        let cond = self.global_condition(obs)?;
+        let cond = self.global_condition_with(weights.encoder, obs)?;
+        let convs = &weights.unet;
         match &self.ddim {
             None => {
                 let unet = self.unet.prepare_with(convs, self.scheduler.timesteps(), Some(cond))?;
@@ -517,7 +559,22 @@ impl<E: ImageEncoder + Module> DiffusionPolicy<E> {
     where
         E: Sync,
     {
-        self.decode_chunk(self.sample_horizon_in_parts(obs, parts)?, currents)
+        self.predict_absolute_with(&self.sampling_weights()?, obs, currents, parts)
+    }
+
+    /// [`predict_absolute_in_parts`](Self::predict_absolute_in_parts) with `weights` laid out
+    /// beforehand, as an evaluation does once for all its chunks.
+    pub fn predict_absolute_with(
+        &self,
+        weights: &SamplingWeights,
+        obs: &ObservationBatch,
+        currents: &[Pose],
+        parts: usize,
+    ) -> crate::Result<AbsoluteChunk>
+    where
+        E: Sync,
+    {
+        self.decode_chunk(self.sample_horizon_drawn(weights, obs, parts)?, currents)
     }
 
     /// A sampled horizon `[B, horizon, 10]` (unnormalised, in the policy's representation)

@@ -201,11 +201,20 @@ fn paper_encoder_prepared_export_matches() {
     let x = random([1, 3, 76, 76], &dev);
     let y = enc.encode(x.clone()).unwrap();
     let exported = enc.export();
-    let plain = exported.forward(x.clone());
-    let err = rel_err_2d(exported.prepare().forward(x), plain.clone());
+    let plain = exported.encode(x.clone()).unwrap();
+    let prepared = exported.prepare();
+    let err = rel_err_2d(prepared.encode(x).unwrap(), plain.clone());
     assert!(err < 1e-6, "prepared export differs from the export by {err:.2e}");
     let err = rel_err_2d(plain, y);
     assert!(err < 1e-5, "export differs by {err:.2e}");
+    assert_eq!((exported.output(), prepared.output()), (enc.output(), enc.output()));
+    for e in [
+        exported.encode(random([1, 3, 72, 76], &dev)),
+        prepared.encode(random([1, 1, 76, 76], &dev)),
+    ] {
+        let e = e.unwrap_err().to_string();
+        assert!(e.contains("expected [batch, 3, 76, 76]"), "{e}");
+    }
 }
 
 #[test]

@@ -274,19 +274,28 @@ impl EquiResNetEncoderConfig {
     }
 }
 
+/// Errors unless `images` is `[batch, in_channels, input_size, input_size]`.
+fn check_images(
+    layer: &str,
+    images: &Tensor<4>,
+    in_channels: usize,
+    input_size: usize,
+) -> crate::Result<()> {
+    let d = images.dims();
+    if d[1] != in_channels || d[2] != input_size || d[3] != input_size {
+        return Err(NnError::Shape {
+            layer: layer.into(),
+            reason: format!(
+                "images {d:?}, expected [batch, {in_channels}, {input_size}, {input_size}]"
+            ),
+        });
+    }
+    Ok(())
+}
+
 impl EquiResNetEncoder {
     fn check_input(&self, images: &Tensor<4>) -> crate::Result<()> {
-        let d = images.dims();
-        if d[1] != self.in_channels || d[2] != self.input_size || d[3] != self.input_size {
-            return Err(NnError::Shape {
-                layer: "EquiResNetEncoder".into(),
-                reason: format!(
-                    "images {d:?}, expected [batch, {}, {}, {}]",
-                    self.in_channels, self.input_size, self.input_size
-                ),
-            });
-        }
-        Ok(())
+        check_images("EquiResNetEncoder", images, self.in_channels, self.input_size)
     }
 
     /// The feature maps after the stem's nonlinearity and after each stage's pool, `[B, fields_i * N,
@@ -339,6 +348,10 @@ impl EquiResNetEncoder {
             keypoints: self.keypoints.as_ref().map(RegularKeypoints::export),
             blocks_per_stage: self.blocks_per_stage,
             nonlinearity: self.stem_nonlin.kind(),
+            in_channels: self.in_channels,
+            input_size: self.input_size,
+            group_order: self.group_order,
+            out_fields: self.out_fields,
         }
     }
 }
@@ -382,6 +395,10 @@ pub struct ExportedEquiResNet {
     blocks_per_stage: usize,
     #[module(skip)]
     nonlinearity: Nonlinearity,
+    in_channels: usize,
+    input_size: usize,
+    group_order: usize,
+    out_fields: usize,
 }
 
 impl ExportedEquiResNet {
@@ -398,6 +415,11 @@ impl ExportedEquiResNet {
             convs.extend([&b.conv1, &b.conv2].into_iter().chain(&b.skip));
         }
         PreparedEquiResNet { exported: self, convs: PreparedConvs::new(convs) }
+    }
+
+    /// [`ImageEncoder::output`] of the encoder it was exported from.
+    fn representation(&self) -> FeatureRepresentation {
+        FeatureRepresentation::Regular { group_order: self.group_order, fields: self.out_fields }
     }
 
     /// [`forward`](Self::forward) with `conv(layer, x)` for each of its convolutions.
@@ -442,5 +464,30 @@ impl PreparedEquiResNet<'_> {
     /// `[B, C, H, W] -> [B, features]`, the function of [`ExportedEquiResNet::forward`].
     pub fn forward(&self, images: Tensor<4>) -> Tensor<2> {
         self.exported.forward_with(images, &|conv, x| self.convs.forward(conv, x))
+    }
+}
+
+impl ImageEncoder for ExportedEquiResNet {
+    /// [`forward`](Self::forward) after the input check of the encoder it was exported from.
+    fn encode(&self, images: Tensor<4>) -> crate::Result<Tensor<2>> {
+        check_images("ExportedEquiResNet", &images, self.in_channels, self.input_size)?;
+        Ok(self.forward(images))
+    }
+
+    fn output(&self) -> FeatureRepresentation {
+        self.representation()
+    }
+}
+
+impl ImageEncoder for PreparedEquiResNet<'_> {
+    /// [`forward`](Self::forward) after the input check of the encoder it was exported from.
+    fn encode(&self, images: Tensor<4>) -> crate::Result<Tensor<2>> {
+        let e = self.exported;
+        check_images("PreparedEquiResNet", &images, e.in_channels, e.input_size)?;
+        Ok(self.forward(images))
+    }
+
+    fn output(&self) -> FeatureRepresentation {
+        self.exported.representation()
     }
 }

@@ -20,7 +20,7 @@ pub use pretrained_fa::{
 };
 pub use regular_keypoints::{ExportedRegularKeypoints, RegularKeypoints};
 pub use resnet::{BasicBlock, Downsample, Norm, NormKind, ResNet, ResNetConfig};
-pub use resnet_cnn::{ResNetCnnEncoder, ResNetCnnEncoderConfig};
+pub use resnet_cnn::{PreparedCnnEncoder, ResNetCnnEncoder, ResNetCnnEncoderConfig};
 pub use spatial_softmax::SpatialSoftmax;
 
 use burn::tensor::Tensor;

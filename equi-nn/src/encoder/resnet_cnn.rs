@@ -12,6 +12,7 @@ use super::resnet::{ResNet, ResNetConfig};
 use super::spatial_softmax::SpatialSoftmax;
 use super::{FeatureRepresentation, ImageEncoder};
 use crate::error::NnError;
+use crate::kernels::PreparedConvs;
 
 /// Configuration of a [`ResNetCnnEncoder`]; the defaults are Diffusion Policy's.
 #[derive(Config, Debug)]
@@ -84,23 +85,86 @@ impl ResNetCnnEncoder {
     }
 }
 
-impl ImageEncoder for ResNetCnnEncoder {
-    /// `[B, C, H, W] -> [B, features]`.
-    fn encode(&self, images: Tensor<4>) -> crate::Result<Tensor<2>> {
+impl ResNetCnnEncoder {
+    /// [`encode`](ImageEncoder::encode) with `trunk` in place of the ResNet's trunk.
+    fn encode_with(
+        &self,
+        layer: &str,
+        images: Tensor<4>,
+        trunk: impl Fn(Tensor<4>) -> Tensor<4>,
+    ) -> crate::Result<Tensor<2>> {
         let d = images.dims();
         if d[1] != self.in_channels || d[2] < 32 || d[3] < 32 {
             return Err(NnError::Shape {
-                layer: "ResNetCnnEncoder".into(),
+                layer: layer.into(),
                 reason: format!(
                     "images {d:?}, expected [batch, {}, >= 32, >= 32]",
                     self.in_channels
                 ),
             });
         }
-        Ok(self.linear.forward(self.spatial_softmax(self.trunk(images))))
+        Ok(self.linear.forward(self.spatial_softmax(trunk(images))))
+    }
+
+    /// The encoder with the trunk's convolutions prepared for inference on fixed weights
+    /// ([`ResNet::prepare`]): the same function as [`encode`](ImageEncoder::encode).
+    pub fn prepare(&self) -> PreparedCnnEncoder<'_> {
+        PreparedCnnEncoder { encoder: self, convs: self.resnet.prepare() }
+    }
+}
+
+impl ImageEncoder for ResNetCnnEncoder {
+    /// `[B, C, H, W] -> [B, features]`.
+    fn encode(&self, images: Tensor<4>) -> crate::Result<Tensor<2>> {
+        self.encode_with("ResNetCnnEncoder", images, |x| self.trunk(x))
     }
 
     fn output(&self) -> FeatureRepresentation {
         FeatureRepresentation::Plain { dim: self.features }
+    }
+}
+
+/// [`ResNetCnnEncoder`] with the trunk's convolutions prepared ([`ResNetCnnEncoder::prepare`]);
+/// it borrows the encoder, whose weights therefore stay as they were prepared.
+#[derive(Debug)]
+pub struct PreparedCnnEncoder<'a> {
+    encoder: &'a ResNetCnnEncoder,
+    convs: PreparedConvs<'a>,
+}
+
+impl ImageEncoder for PreparedCnnEncoder<'_> {
+    /// `[B, C, H, W] -> [B, features]`, as [`ResNetCnnEncoder`]'s.
+    fn encode(&self, images: Tensor<4>) -> crate::Result<Tensor<2>> {
+        let e = self.encoder;
+        e.encode_with("PreparedCnnEncoder", images, |x| e.resnet.prepared_trunk(&self.convs, x))
+    }
+
+    fn output(&self) -> FeatureRepresentation {
+        self.encoder.output()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::Distribution;
+
+    /// The prepared encoder gives the encoder's bits (the same kernels on the same filters)
+    /// and checks its input as the encoder does.
+    #[test]
+    fn prepared_encoder_gives_the_same_features() {
+        let d = Device::flex();
+        d.seed(1);
+        let enc = ResNetCnnEncoderConfig::new().with_width(8).init(&d).unwrap();
+        let x = Tensor::<4>::random([2, 3, 40, 40], Distribution::Uniform(-1.0, 1.0), &d);
+        let values = |t: Tensor<2>| t.into_data().try_to_vec::<f32>().unwrap();
+        let prepared = enc.prepare();
+        let (y, p) = (values(enc.encode(x.clone()).unwrap()), values(prepared.encode(x).unwrap()));
+        assert_eq!(y.len(), 2 * 64);
+        let differing = y.iter().zip(&p).filter(|(a, b)| a.to_bits() != b.to_bits()).count();
+        assert_eq!(differing, 0, "of {} features", y.len());
+        assert_eq!(prepared.output(), enc.output());
+        let e = prepared.encode(Tensor::zeros([1, 1, 40, 40], &d)).unwrap_err().to_string();
+        assert!(e.contains("PreparedCnnEncoder") && e.contains("expected [batch, 3, >= 32"), "{e}");
     }
 }

@@ -15,6 +15,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use burn::tensor::Device;
+use diffusion::policy::SamplingWeights;
 use mimicgen_policy::config::{Preset, RunConfig};
 use mimicgen_policy::dataset::keys;
 use mimicgen_policy::serve::{batcher, metadata, protocol, Server};
@@ -108,10 +109,12 @@ fn main() {
     // drift hits both alike; the overhead is the median of the pairs' differences.
     let (mut inp, mut srv, mut diff) = (vec![], vec![], vec![]);
     // The weights laid out once, as the server's worker does.
-    let convs = diffusion::unet::UnetConvs::of(&policy.unet).unwrap();
+    let exported = policy.encoder.export();
+    let encoder = exported.prepare();
+    let weights = SamplingWeights { unet: policy.unet_convs().unwrap(), encoder: &encoder };
     for k in 0..requests + 2 {
         let t = Instant::now();
-        batcher::infer(&policy, &convs, &config, &[&history], &[k as u64], &device).unwrap();
+        batcher::infer(&policy, &weights, &config, &[&history], &[k as u64], &device).unwrap();
         let a = 1e3 * t.elapsed().as_secs_f64();
         let t = Instant::now();
         ws.send(Message::binary(frame.clone())).unwrap();

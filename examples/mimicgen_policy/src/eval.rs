@@ -7,14 +7,14 @@ use std::collections::VecDeque;
 use std::time::Instant;
 
 use burn::tensor::{Device, Tensor, TensorData};
-use diffusion::policy::ObservationBatch;
+use diffusion::policy::{ObservationBatch, SamplingWeights};
 use equi_core::se3::Pose;
 
 use crate::config::{ObservationKind, RunConfig};
 use crate::dataset::batches::crop_planes;
 use crate::dataset::sampler::{gripper_state, push_chw, GRIPPER_STATE};
 use crate::error::{Error, Result};
-use crate::policy::Policy;
+use crate::policy::{with_sampling_weights, Policy};
 use crate::report::summary::{ClosingPlaces, FailedGrasps, Placements};
 use crate::sim::{Closing, Observation, Release, Task, VecEnv};
 
@@ -125,9 +125,25 @@ pub fn observation_batch(
 
 /// Runs `episodes` episodes (seeds `EVAL_SEED_OFFSET + seed + i`) of the configured task with
 /// `policy`, recording episode 0's frames when `record`. The sampler's noise is seeded too, so
-/// a checkpoint evaluates the same after training and alone.
+/// a checkpoint evaluates the same after training and alone. The weights are laid out once
+/// for every chunk ([`with_sampling_weights`]).
 pub fn evaluate(
     policy: &Policy,
+    config: &RunConfig,
+    episodes: usize,
+    record: bool,
+    bar: &indicatif::ProgressBar,
+    device: &Device,
+) -> Result<Rollouts> {
+    with_sampling_weights(policy, |weights| {
+        rollouts(policy, weights, config, episodes, record, bar, device)
+    })
+}
+
+/// [`evaluate`] with the weights laid out.
+fn rollouts(
+    policy: &Policy,
+    weights: &SamplingWeights,
     config: &RunConfig,
     episodes: usize,
     record: bool,
@@ -172,7 +188,7 @@ pub fn evaluate(
             let hs: Vec<&VecDeque<Observation>> = replan.iter().map(|&i| &histories[i]).collect();
             let (batch, currents) = observation_batch(config, &hs, device)?;
             let chunk =
-                policy.predict_absolute_in_parts(&batch, &currents, config.data_parallel)?;
+                policy.predict_absolute_with(weights, &batch, &currents, config.data_parallel)?;
             out.calls.push((replan.len(), start.elapsed().as_secs_f64()));
             out.repaired_rotations += chunk.repaired_rotations;
             let flat = chunk.actions;
@@ -222,8 +238,9 @@ pub fn first_observation_batch(
     observation_batch(config, &refs, device)
 }
 
-/// Seconds per action chunk at batch 1 (encoder once and every denoising step), the median of
-/// `reps` calls on a real first observation.
+/// Seconds per action chunk at batch 1 (encoder once and every denoising step, the weights
+/// laid out beforehand as `serve` does), the median of `reps` calls on a real first
+/// observation.
 pub fn chunk_latency(
     policy: &Policy,
     config: &RunConfig,
@@ -232,12 +249,15 @@ pub fn chunk_latency(
 ) -> Result<f64> {
     let mut envs = VecEnv::new(config.env(), [EVAL_SEED_OFFSET]);
     let (batch, currents) = first_observation_batch(config, &mut envs, device)?;
-    let mut times: Vec<f64> = (0..reps.max(1))
-        .map(|_| {
-            let start = Instant::now();
-            policy.predict_absolute(&batch, &currents).map(|_| start.elapsed().as_secs_f64())
-        })
-        .collect::<std::result::Result<_, _>>()?;
+    let mut times: Vec<f64> = with_sampling_weights(policy, |weights| {
+        (0..reps.max(1))
+            .map(|_| {
+                let start = Instant::now();
+                let chunk = policy.predict_absolute_with(weights, &batch, &currents, 1);
+                Ok(chunk.map(|_| start.elapsed().as_secs_f64())?)
+            })
+            .collect()
+    })?;
     times.sort_by(f64::total_cmp);
     Ok(times[times.len() / 2])
 }

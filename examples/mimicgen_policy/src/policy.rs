@@ -4,13 +4,14 @@
 use burn::module::Module;
 use burn::tensor::{Device, Tensor};
 use diffusion::normalizer::{LinearNormalizer, NormalizerMode};
-use diffusion::policy::{DiffusionPolicy, DiffusionPolicyConfig, Sampler};
+use diffusion::policy::{DiffusionPolicy, DiffusionPolicyConfig, Sampler, SamplingWeights};
 use diffusion::scheduler::DdpmSchedulerConfig;
 use diffusion::unet::ConditionalUnet1dConfig;
 use equi_core::se3::ProprioRepresentation;
 use equi_nn::encoder::{
-    EquiResNetEncoder, EquiResNetEncoderConfig, FeatureRepresentation, ImageEncoder,
-    PretrainedFaEncoder, PretrainedFaEncoderConfig, ResNetCnnEncoder, ResNetCnnEncoderConfig,
+    EquiResNetEncoder, EquiResNetEncoderConfig, ExportedEquiResNet, FeatureRepresentation,
+    ImageEncoder, PreparedCnnEncoder, PreparedEquiResNet, PreparedFaEncoder, PretrainedFaEncoder,
+    PretrainedFaEncoderConfig, ResNetCnnEncoder, ResNetCnnEncoderConfig,
 };
 
 use crate::config::{EncoderKind, RunConfig, SamplerKind};
@@ -49,8 +50,85 @@ impl ImageEncoder for Encoder {
     }
 }
 
+impl Encoder {
+    /// The encoder as inference runs it on fixed weights: the equivariant encoder exported
+    /// (filters expanded, norms folded), the others as they are. [`Exported::prepare`] then
+    /// lays every convolution's weights out once.
+    pub fn export(&self) -> Exported<'_> {
+        match self {
+            Self::Equi(e) => Exported::Equi(e.export()),
+            Self::Cnn(e) => Exported::Cnn(e),
+            Self::Pretrained(e) => Exported::Pretrained(e),
+        }
+    }
+}
+
+/// [`Encoder::export`]'s inference form of an encoder.
+#[allow(clippy::large_enum_variant)]
+pub enum Exported<'a> {
+    /// The equivariant encoder as plain convolutions.
+    Equi(ExportedEquiResNet),
+    /// The CNN baseline.
+    Cnn(&'a ResNetCnnEncoder),
+    /// The Frame-Averaged ResNet.
+    Pretrained(&'a PretrainedFaEncoder),
+}
+
+impl Exported<'_> {
+    /// Every convolution with its weights laid out once: the function of the [`Encoder`] it
+    /// was exported from, to the export's rounding (within 1e-6 relative of the equivariant
+    /// modules' features; the other encoders' bits).
+    pub fn prepare(&self) -> PreparedEncoder<'_> {
+        match self {
+            Self::Equi(e) => PreparedEncoder::Equi(e.prepare()),
+            Self::Cnn(e) => PreparedEncoder::Cnn(e.prepare()),
+            Self::Pretrained(e) => PreparedEncoder::Pretrained(e.prepare()),
+        }
+    }
+}
+
+/// [`Exported::prepare`]'s encoder, what `serve` and evaluation encode with.
+pub enum PreparedEncoder<'a> {
+    /// The exported equivariant encoder.
+    Equi(PreparedEquiResNet<'a>),
+    /// The CNN baseline.
+    Cnn(PreparedCnnEncoder<'a>),
+    /// The Frame-Averaged ResNet; it takes images in [0, 1].
+    Pretrained(PreparedFaEncoder<'a>),
+}
+
+impl ImageEncoder for PreparedEncoder<'_> {
+    fn encode(&self, images: Tensor<4>) -> equi_nn::Result<Tensor<2>> {
+        match self {
+            Self::Equi(e) => e.encode(images),
+            Self::Cnn(e) => e.encode(images),
+            Self::Pretrained(e) => e.encode((images + 1.0) / 2.0),
+        }
+    }
+
+    fn output(&self) -> FeatureRepresentation {
+        match self {
+            Self::Equi(e) => e.output(),
+            Self::Cnn(e) => e.output(),
+            Self::Pretrained(e) => e.output(),
+        }
+    }
+}
+
 /// The trained policy.
 pub type Policy = DiffusionPolicy<Encoder>;
+
+/// Runs `f` with `policy`'s weights laid out once for many chunks, as `serve` and evaluation
+/// sample: the encoder exported and prepared ([`Encoder::export`]), the U-Net's convolutions
+/// as its products read them.
+pub fn with_sampling_weights<T>(
+    policy: &Policy,
+    f: impl FnOnce(&SamplingWeights) -> Result<T>,
+) -> Result<T> {
+    let exported = policy.encoder.export();
+    let encoder = exported.prepare();
+    f(&SamplingWeights { unet: policy.unet_convs()?, encoder: &encoder })
+}
 
 /// Max-pool sizes of the four stages for a stem output of `size` pixels: 2 or 3 where they
 /// divide evenly, ending as close to 3x3 (the head's kernel) as possible.

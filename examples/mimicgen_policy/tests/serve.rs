@@ -13,7 +13,7 @@ use std::sync::Arc;
 use burn::tensor::Device;
 use mimicgen_policy::config::{Preset, RunConfig};
 use mimicgen_policy::dataset::keys;
-use mimicgen_policy::policy::{untrained, Policy};
+use mimicgen_policy::policy::{untrained, with_sampling_weights, Policy};
 use mimicgen_policy::serve::{batcher, metadata, protocol, Server};
 use mimicgen_policy::sim::{Env, Observation};
 use rmpv::Value;
@@ -100,6 +100,7 @@ fn request(o: &Observation, extra: Vec<(&str, Value)>) -> Value {
     protocol::map(entries)
 }
 
+/// The chunk in process, with the weights laid out as the server's worker lays them out.
 fn in_process(
     policy: &Policy,
     config: &RunConfig,
@@ -107,8 +108,23 @@ fn in_process(
     seed: u64,
 ) -> Vec<f32> {
     let h: VecDeque<Observation> = history.iter().map(|&o| o.clone()).collect();
-    let convs = diffusion::unet::UnetConvs::of(&policy.unet).unwrap();
-    batcher::infer(policy, &convs, config, &[&h], &[seed], &Device::flex()).unwrap().remove(0)
+    with_sampling_weights(policy, |w| {
+        batcher::infer(policy, w, config, &[&h], &[seed], &Device::flex())
+    })
+    .unwrap()
+    .remove(0)
+}
+
+/// The chunk in process through the policy's own equivariant modules (no export).
+fn in_process_modules(
+    policy: &Policy,
+    config: &RunConfig,
+    history: &[&Observation],
+    seed: u64,
+) -> Vec<f32> {
+    let h: VecDeque<Observation> = history.iter().map(|&o| o.clone()).collect();
+    let weights = policy.sampling_weights().unwrap();
+    batcher::infer(policy, &weights, config, &[&h], &[seed], &Device::flex()).unwrap().remove(0)
 }
 
 fn assert_close(got: &[f32], want: &[f32], tol: f32, what: &str) {
@@ -141,6 +157,9 @@ fn served_actions_equal_the_in_process_policy_and_bad_requests_are_answered() {
     let want = in_process(&policy, &config, &[&o], 5);
     let (got, reply) = ask(&mut ws, &request(&o, seeded(5))).unwrap();
     assert_close(&got, &want, 1e-6, "seed 5");
+    // The server encodes with the exported encoder, whose sums round differently.
+    let modules = in_process_modules(&policy, &config, &[&o], 5);
+    assert_close(&got, &modules, 1e-5, "seed 5, the policy's modules");
     assert_eq!(got.len(), config.n_action_steps * 7);
     let timing = get(&reply, "server_timing").as_map().unwrap();
     assert!(timing

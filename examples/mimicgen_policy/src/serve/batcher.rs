@@ -14,7 +14,7 @@ use std::thread::JoinHandle;
 use std::time::Instant;
 
 use burn::tensor::{Device, Tensor, TensorData};
-use diffusion::unet::UnetConvs;
+use diffusion::policy::SamplingWeights;
 use equi_core::se3::{Pose, ACTION_DIM};
 use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
@@ -22,7 +22,7 @@ use rand_distr::{Distribution, StandardNormal};
 use crate::config::RunConfig;
 use crate::error::{Error, Result};
 use crate::eval::observation_batch;
-use crate::policy::Policy;
+use crate::policy::{with_sampling_weights, Policy};
 use crate::sim::Observation;
 
 /// Values of one executed action: `[pos, axis-angle, gripper]`.
@@ -39,10 +39,10 @@ pub fn request_noise(seed: u64, horizon: usize, noised_steps: usize) -> Vec<Vec<
 
 /// Samples one chunk per history (each `n_obs_steps` observations, oldest first) with the
 /// noise of its seed: `[n_action_steps, 7]` absolute world-frame `[pos, axis-angle, gripper]`
-/// actions per history, flat. `convs` is `policy.unet_convs()`, laid out once.
+/// actions per history, flat, with `weights` laid out once for every call (as [`work`] does).
 pub fn infer(
     policy: &Policy,
-    convs: &UnetConvs,
+    weights: &SamplingWeights,
     config: &RunConfig,
     histories: &[&VecDeque<Observation>],
     seeds: &[u64],
@@ -58,7 +58,7 @@ pub fn infer(
     };
     let noise: Vec<Tensor<3>> = (1..=noised).map(&tensor).collect();
     let sampled =
-        policy.sample_horizon_with(convs, &batch, tensor(0), &noise, config.data_parallel)?;
+        policy.sample_horizon_with(weights, &batch, tensor(0), &noise, config.data_parallel)?;
     let chunk = policy.decode_chunk(sampled, &currents)?;
     chunk
         .actions
@@ -115,7 +115,8 @@ pub fn spawn(
 }
 
 /// Answers jobs until every sender of `rx` is dropped: each call takes the first waiting job
-/// and up to `max_batch - 1` more that wait behind it.
+/// and up to `max_batch - 1` more that wait behind it. The encoder's and the U-Net's weights
+/// are laid out once for every chunk served ([`with_sampling_weights`]).
 pub fn work(
     rx: &mpsc::Receiver<Job>,
     policy: &Policy,
@@ -123,8 +124,25 @@ pub fn work(
     device: &Device,
     max_batch: usize,
 ) {
-    // The U-Net's weights as its products read them, laid out once for every chunk served.
-    let convs = policy.unet_convs().map_err(|e| format!("the policy's U-Net: {e}"));
+    let served = with_sampling_weights(policy, |weights| {
+        answer(rx, Ok(weights), policy, config, device, max_batch);
+        Ok(())
+    });
+    if let Err(e) = served {
+        answer(rx, Err(format!("the policy's weights: {e}")), policy, config, device, max_batch);
+    }
+}
+
+/// [`work`]'s loop, with the weights laid out (or why they could not be, the answer to every
+/// job).
+fn answer(
+    rx: &mpsc::Receiver<Job>,
+    weights: std::result::Result<&SamplingWeights, String>,
+    policy: &Policy,
+    config: &RunConfig,
+    device: &Device,
+    max_batch: usize,
+) {
     while let Ok(first) = rx.recv() {
         let mut jobs = vec![first];
         while jobs.len() < max_batch.max(1) {
@@ -136,9 +154,9 @@ pub fn work(
         let start = Instant::now();
         let histories: Vec<&VecDeque<Observation>> = jobs.iter().map(|j| &j.history).collect();
         let seeds: Vec<u64> = jobs.iter().map(|j| j.seed).collect();
-        let result = match &convs {
-            Ok(convs) => catch_unwind(AssertUnwindSafe(|| {
-                infer(policy, convs, config, &histories, &seeds, device)
+        let result = match &weights {
+            Ok(weights) => catch_unwind(AssertUnwindSafe(|| {
+                infer(policy, weights, config, &histories, &seeds, device)
             })),
             Err(e) => Ok(Err(Error::Invalid(e.clone()))),
         };
@@ -212,10 +230,10 @@ mod tests {
             let chunk = r.recv().unwrap().unwrap();
             assert_eq!(chunk.batch_size, 3);
             assert_eq!(chunk.actions.len(), config.n_action_steps * ACTION7);
-            let convs = UnetConvs::of(&policy.unet).unwrap();
-            let alone =
-                infer(&policy, &convs, &config, &[&histories[i]], &[10 + i as u64], &device)
-                    .unwrap();
+            let alone = with_sampling_weights(&policy, |w| {
+                infer(&policy, w, &config, &[&histories[i]], &[10 + i as u64], &device)
+            })
+            .unwrap();
             for (a, b) in chunk.actions.iter().zip(&alone[0]) {
                 assert!((a - b).abs() <= 1e-5, "job {i}: {a} batched, {b} alone");
             }

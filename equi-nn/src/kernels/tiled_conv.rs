@@ -7,7 +7,7 @@
 //! value at a time and its write-back is strided in both arrays; on the CPU preset that is
 //! more time than the products. Here the patches are filled one in-bounds kernel row at a time
 //! (`k_w C_in` contiguous NHWC values for stride and dilation 1), the write-back copies whole
-//! rows, and the NHWC conversion runs per image in parallel. The matrices handed to `gemm`,
+//! rows, and the NHWC conversion runs in parallel over blocks of pixels. The matrices handed to `gemm`,
 //! its arguments and the bias addition are burn-flex's, so the output is bit for bit its own
 //! (tested for every layer shape of the CPU preset's encoder and its weight gradients).
 //!
@@ -85,14 +85,7 @@ pub fn conv2d(
         }
     }
     let image = c_in * h * wd;
-    let mut nhwc = vec![0f32; x.len()];
-    nhwc.par_chunks_mut(image).zip(x.par_chunks(image)).for_each(|(dst, src)| {
-        for (q, px) in dst.chunks_exact_mut(c_in).enumerate() {
-            for (c, v) in px.iter_mut().enumerate() {
-                *v = src[c * h * wd + q];
-            }
-        }
-    });
+    let nhwc = to_nhwc(x, c_in, h * wd);
 
     let tiles = spatial.div_ceil(TILE);
     let mut out = vec![0f32; batch * c_out * spatial];
@@ -152,6 +145,26 @@ pub fn conv2d(
         }
     }
     out
+}
+
+/// Pixels per job of [`to_nhwc`]: one cache line of each input plane.
+const PIXELS: usize = 16;
+
+/// `x [B, C, Q]` as `[B, Q, C]` (row-major), in jobs of [`PIXELS`] pixels of one image, so
+/// that a batch of one splits over the threads too and each job reads whole cache lines.
+fn to_nhwc(x: &[f32], c: usize, q: usize) -> Vec<f32> {
+    let mut nhwc = vec![0f32; x.len()];
+    nhwc.par_chunks_mut(c * q).zip(x.par_chunks(c * q)).for_each(|(dst, src)| {
+        dst.par_chunks_mut(PIXELS * c).enumerate().for_each(|(job, block)| {
+            let q0 = job * PIXELS;
+            for (k, plane) in src.chunks_exact(q).enumerate() {
+                for (px, v) in block.chunks_exact_mut(c).zip(&plane[q0..]) {
+                    px[k] = *v;
+                }
+            }
+        });
+    });
+    nhwc
 }
 
 /// burn-flex's `gemm_f32` for its convolution: `a [m, k] x b^T` with `b: [n, k]` row-major,

@@ -61,7 +61,9 @@ pub fn applies(x: [usize; 4], w: [usize; 4], options: &ConvOptions<2>) -> bool {
         && x[0] > 0
 }
 
-/// `y = a x b` for `a: [R, K]` and `x: [K, K]` lanes, `b = a^T`: `[R, R]` lanes.
+/// `y = a x b` for `a: [R, K]` and `x: [K, K]` lanes, `b = a^T`: `[R, R]` lanes. The zero
+/// entries of `a` are skipped (a constant matrix, so the tests fold away): half or more of
+/// every transform's entries are zero, and a multiply by zero is not one the compiler may drop.
 #[inline(always)]
 fn sandwich<const R: usize, const K: usize>(
     a: &[[f32; K]; R],
@@ -70,9 +72,11 @@ fn sandwich<const R: usize, const K: usize>(
     let mut t = [[[0f32; L]; K]; R];
     for (i, ai) in a.iter().enumerate() {
         for (k, &aik) in ai.iter().enumerate() {
-            for j in 0..K {
-                for l in 0..L {
-                    t[i][j][l] += aik * x[k][j][l];
+            if aik != 0.0 {
+                for j in 0..K {
+                    for l in 0..L {
+                        t[i][j][l] += aik * x[k][j][l];
+                    }
                 }
             }
         }
@@ -81,8 +85,10 @@ fn sandwich<const R: usize, const K: usize>(
     for i in 0..R {
         for (j, aj) in a.iter().enumerate() {
             for (k, &ajk) in aj.iter().enumerate() {
-                for l in 0..L {
-                    y[i][j][l] += t[i][k][l] * ajk;
+                if ajk != 0.0 {
+                    for l in 0..L {
+                        y[i][j][l] += t[i][k][l] * ajk;
+                    }
                 }
             }
         }
@@ -207,19 +213,30 @@ pub fn conv2d_with(
     // Tile rows (over all images) per chunk, so that its V and Mt stay within the budget.
     let rows = batch * layer.ty;
     let chunk = (BUDGET / (E * (c_in + c_out) * layer.tx)).clamp(1, rows);
-    // Each chunk overwrites every element of both buffers it uses.
-    let mut v = vec![0f32; c_in * E * chunk * layer.tx];
-    let mut m = vec![0f32; c_out * E * chunk * layer.tx];
+    // Each chunk overwrites every element of both buffers it uses, but the tile lanes past
+    // the last tile of a position (see `Strip`).
+    let mut v = vec![0f32; c_in * E * (chunk * layer.tx + L)];
+    let mut m = vec![0f32; c_out * E * (chunk * layer.tx + L)];
     let dst = Shared(out.as_mut_ptr());
     for r0 in (0..rows).step_by(chunk) {
         let r1 = (r0 + chunk).min(rows);
-        let tiles = (r1 - r0) * layer.tx;
-        let (v, m) = (&mut v[..c_in * E * tiles], &mut m[..c_out * E * tiles]);
-        input_tiles(x, &layer, r0..r1, v);
-        products(v, u, tiles, c_in, c_out, m);
-        output_tiles(m, dst, &layer, r0..r1, bias);
+        let strip = Strip { tiles: (r1 - r0) * layer.tx, stride: (r1 - r0) * layer.tx + L };
+        let (v, m) = (&mut v[..c_in * E * strip.stride], &mut m[..c_out * E * strip.stride]);
+        input_tiles(x, &layer, r0..r1, strip, v);
+        products(v, u, strip, c_in, c_out, m);
+        output_tiles(m, dst, &layer, r0..r1, strip, bias);
     }
     out
+}
+
+/// The tiles of one chunk and the distance between two tile positions' runs of them in `V`
+/// and `Mt`: `L` more than the tiles, so that every group of `L` tiles moves as one fixed-size
+/// vector (the last group of a position spills into lanes that the next tile row overwrites
+/// or that no product reads).
+#[derive(Clone, Copy)]
+struct Strip {
+    tiles: usize,
+    stride: usize,
 }
 
 /// A layer's sizes: channels, input, padding, output and tiles per column and row.
@@ -236,70 +253,75 @@ struct Layer {
 }
 
 /// The input tiles of tile rows `rows` (row `r` is row `r % ty` of image `r / ty`) transformed
-/// into `v`: `V [C_in, E, tiles]`, `V[c][e][t] = (B^T d_{t,c} B)_e`.
-fn input_tiles(x: &[f32], l: &Layer, rows: Range<usize>, v: &mut [f32]) {
-    let tiles = rows.len() * l.tx;
-    v.par_chunks_mut(E * tiles).enumerate().for_each(|(c, vc)| {
+/// into `v`: `V [C_in, E, stride]`, `V[c][e][t] = (B^T d_{t,c} B)_e` for `t < tiles`.
+fn input_tiles(x: &[f32], l: &Layer, rows: Range<usize>, strip: Strip, v: &mut [f32]) {
+    v.par_chunks_mut(E * strip.stride).enumerate().for_each(|(c, vc)| {
         #[cfg(target_arch = "x86_64")]
         if avx2() {
             // SAFETY: the CPU has AVX2.
-            return unsafe { input_channel_avx2(x, l, rows.clone(), c, vc) };
+            return unsafe { input_channel_avx2(x, l, rows.clone(), strip.stride, c, vc) };
         }
-        input_channel(x, l, rows.clone(), c, vc)
+        input_channel(x, l, rows.clone(), strip.stride, c, vc)
     });
 }
 
 /// [`input_channel`] compiled for AVX2 (8-lane vectors).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn input_channel_avx2(x: &[f32], l: &Layer, rows: Range<usize>, c: usize, vc: &mut [f32]) {
-    input_channel(x, l, rows, c, vc)
+unsafe fn input_channel_avx2(
+    x: &[f32],
+    l: &Layer,
+    rows: Range<usize>,
+    stride: usize,
+    c: usize,
+    vc: &mut [f32],
+) {
+    input_channel(x, l, rows, stride, c, vc)
 }
 
 /// Channel `c` of [`input_tiles`]: `vc = V[c]`.
 #[inline(always)]
-fn input_channel(x: &[f32], l: &Layer, rows: Range<usize>, c: usize, vc: &mut [f32]) {
-    let tiles = rows.len() * l.tx;
-    let pw = l.tx * M + 2;
-    // The N input rows of one tile row, zero-padded.
-    let mut band = vec![0f32; N * pw];
+fn input_channel(
+    x: &[f32],
+    l: &Layer,
+    rows: Range<usize>,
+    stride: usize,
+    c: usize,
+    vc: &mut [f32],
+) {
+    // One input row, zero-padded to whole groups of L tiles, and the N rows of one tile row
+    // split by column phase: `band[i][ph][q]` is column `q M + ph` of row `i`, so that column
+    // `j` of L neighbouring tiles is one contiguous run, `band[i][j % M][t0 + j / M..][..L]`.
+    let qw = l.tx.next_multiple_of(L) + (N - 1) / M;
+    let mut line = vec![0f32; qw * M];
+    let mut band = vec![0f32; N * M * qw];
     for (k, r) in rows.clone().enumerate() {
         let (b, y0) = (r / l.ty, (r % l.ty) * M);
         let plane = &x[(b * l.c_in + c) * l.h * l.w..][..l.h * l.w];
-        for (i, line) in band.chunks_exact_mut(pw).enumerate() {
+        for (i, phases) in band.chunks_exact_mut(M * qw).enumerate() {
             let iy = (y0 + i) as isize - l.p as isize;
-            let dst = &mut line[l.p..l.p + l.w];
-            if iy >= 0 && (iy as usize) < l.h {
-                dst.copy_from_slice(&plane[iy as usize * l.w..][..l.w]);
-            } else {
-                dst.fill(0.0);
+            if iy < 0 || iy as usize >= l.h {
+                phases.fill(0.0);
+                continue;
+            }
+            line[l.p..l.p + l.w].copy_from_slice(&plane[iy as usize * l.w..][..l.w]);
+            for (q, cols) in line.chunks_exact(M).enumerate() {
+                for (ph, &v) in cols.iter().enumerate() {
+                    phases[ph * qw + q] = v;
+                }
             }
         }
         for t0 in (0..l.tx).step_by(L) {
-            let lanes = L.min(l.tx - t0);
             let mut d = [[[0f32; L]; N]; N];
-            for (di, line) in d.iter_mut().zip(band.chunks_exact(pw)) {
-                let line = &line[t0 * M..];
-                if lanes == L {
-                    // Fixed indices: no bounds checks, vector shuffles.
-                    let seg: &[f32; L * M + N - M] = line[..L * M + N - M].try_into().unwrap();
-                    for (j, dij) in di.iter_mut().enumerate() {
-                        for (lane, v) in dij.iter_mut().enumerate() {
-                            *v = seg[lane * M + j];
-                        }
-                    }
-                } else {
-                    for (j, dij) in di.iter_mut().enumerate() {
-                        for (lane, v) in dij.iter_mut().enumerate().take(lanes) {
-                            *v = line[lane * M + j];
-                        }
-                    }
+            for (di, phases) in d.iter_mut().zip(band.chunks_exact(M * qw)) {
+                for (j, dij) in di.iter_mut().enumerate() {
+                    copy_lanes(dij, &phases[(j % M) * qw + t0 + j / M..], L);
                 }
             }
             let t = sandwich(&BT, &d);
             let at = k * l.tx + t0;
             for e in 0..E {
-                copy_lanes(&mut vc[e * tiles + at..], &t[e / N][e % N], lanes);
+                copy_lanes(&mut vc[e * stride + at..], &t[e / N][e % N], L);
             }
         }
     }
@@ -316,25 +338,26 @@ fn copy_lanes(dst: &mut [f32], src: &[f32], n: usize) {
     }
 }
 
-/// `m = Mt [C_out, E, tiles]` with `Mt[o][e][t] = sum_c V[c][e][t] U[e][o][c]`: one product
+/// `m = Mt [C_out, E, stride]` with `Mt[o][e][t] = sum_c V[c][e][t] U[e][o][c]`: one product
 /// per tile position `e`, the positions split over the threads.
-fn products(v: &[f32], u: &[f32], tiles: usize, c_in: usize, c_out: usize, m: &mut [f32]) {
+fn products(v: &[f32], u: &[f32], strip: Strip, c_in: usize, c_out: usize, m: &mut [f32]) {
     let dst = Shared(m.as_mut_ptr());
+    let Strip { tiles, stride } = strip;
     (0..E).into_par_iter().for_each(|e| {
-        // SAFETY: product e reads V_e ([tiles, C_in], row stride 1, column stride E tiles) and
-        // U_e ([C_in, C_out], row stride 1, column stride C_in), and writes Mt's elements
-        // [., e, .] only.
+        // SAFETY: product e reads V_e ([tiles, C_in], row stride 1, column stride E stride)
+        // and U_e ([C_in, C_out], row stride 1, column stride C_in), and writes Mt's elements
+        // [., e, ..tiles] only.
         unsafe {
             gemm::gemm(
                 tiles,
                 c_out,
                 c_in,
-                dst.at(e * tiles),
-                (E * tiles) as isize,
+                dst.at(e * stride),
+                (E * stride) as isize,
                 1,
                 false,
-                v.as_ptr().add(e * tiles),
-                (E * tiles) as isize,
+                v.as_ptr().add(e * stride),
+                (E * stride) as isize,
                 1,
                 u.as_ptr().add(e * c_in * c_out),
                 c_in as isize,
@@ -356,13 +379,21 @@ struct Outputs<'a> {
     out: Shared,
     l: &'a Layer,
     rows: Range<usize>,
+    stride: usize,
     bias: Option<&'a [f32]>,
 }
 
 /// The output tiles of tile rows `rows` back in the image `out [B, C_out, ho, wo]`: each 2x2
 /// block `A^T Mt[o][., t] A` plus the bias, cropped at the right and bottom edges.
-fn output_tiles(m: &[f32], out: Shared, l: &Layer, rows: Range<usize>, bias: Option<&[f32]>) {
-    let job = Outputs { m, out, l, rows, bias };
+fn output_tiles(
+    m: &[f32],
+    out: Shared,
+    l: &Layer,
+    rows: Range<usize>,
+    strip: Strip,
+    bias: Option<&[f32]>,
+) {
+    let job = Outputs { m, out, l, rows, stride: strip.stride, bias };
     (0..l.c_out).into_par_iter().for_each(|o| {
         #[cfg(target_arch = "x86_64")]
         if avx2() {
@@ -383,10 +414,9 @@ unsafe fn output_channel_avx2(job: &Outputs, o: usize) {
 /// Output channel `o` of [`output_tiles`].
 #[inline(always)]
 fn output_channel(job: &Outputs, o: usize) {
-    let Outputs { m, out, l, ref rows, bias } = *job;
-    let tiles = rows.len() * l.tx;
+    let Outputs { m, out, l, ref rows, stride, bias } = *job;
     let add = bias.map_or(0.0, |bias| bias[o]);
-    let mo = &m[o * E * tiles..][..E * tiles];
+    let mo = &m[o * E * stride..][..E * stride];
     for (k, r) in rows.clone().enumerate() {
         let (b, y0) = (r / l.ty, (r % l.ty) * M);
         let height = M.min(l.ho - y0);
@@ -398,28 +428,25 @@ fn output_channel(job: &Outputs, o: usize) {
             )
         };
         for t0 in (0..l.tx).step_by(L) {
-            let lanes = L.min(l.tx - t0);
             let mut x = [[[0f32; L]; N]; N];
             for (e, row) in x.iter_mut().flatten().enumerate() {
-                copy_lanes(row, &mo[e * tiles + k * l.tx + t0..], lanes);
+                copy_lanes(row, &mo[e * stride + k * l.tx + t0..], L);
             }
             let y = sandwich(&AT, &x);
             for (yi, line) in y.iter().zip(block.chunks_exact_mut(l.wo)) {
                 let line = &mut line[t0 * M..];
-                if lanes == L && line.len() >= L * M {
-                    let seg: &mut [f32; L * M] = (&mut line[..L * M]).try_into().unwrap();
-                    for (j, yij) in yi.iter().enumerate() {
-                        for (lane, v) in yij.iter().enumerate() {
-                            seg[lane * M + j] = v + add;
-                        }
+                // Fixed indices into a whole group, then its outputs inside the image.
+                let mut seg = [0f32; L * M];
+                for (j, yij) in yi.iter().enumerate() {
+                    for (lane, v) in yij.iter().enumerate() {
+                        seg[lane * M + j] = v + add;
                     }
-                } else {
-                    for (j, yij) in yi.iter().enumerate() {
-                        for (lane, v) in yij.iter().enumerate().take(lanes) {
-                            if let Some(q) = line.get_mut(lane * M + j) {
-                                *q = v + add;
-                            }
-                        }
+                }
+                match line.get_mut(..L * M) {
+                    Some(whole) => whole.copy_from_slice(&seg),
+                    None => {
+                        let n = line.len();
+                        line.copy_from_slice(&seg[..n])
                     }
                 }
             }

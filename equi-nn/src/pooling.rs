@@ -1,8 +1,8 @@
 //! Pooling: PointwiseMaxPool (spatial max per channel, on permutation fields) and GroupPooling
 //! (max over each field's channels: an invariant, trivial field per input field).
 
+use crate::kernels::max_pool2d;
 use burn::module::Module;
-use burn::tensor::module::max_pool2d;
 use burn::tensor::ops::MaxPoolOptions;
 
 use crate::error::{NnError, Result};

@@ -19,10 +19,10 @@
 //! max pools of the stages do not blur; with `nonlinearity` another pointwise function, e.g.
 //! ELU, replaces every ReLU.
 
+use crate::kernels::max_pool2d;
 use burn::config::Config;
 use burn::module::Module;
 use burn::nn::conv::Conv2d;
-use burn::tensor::module::max_pool2d;
 use burn::tensor::ops::MaxPoolOptions;
 use burn::tensor::{Device, Tensor};
 use equi_core::Group;

@@ -15,12 +15,12 @@ use crate::kernels::{forward_conv2d, PreparedConvs};
 
 /// A convolution's forward: `forward_conv2d` or a prepared layer's.
 type Conv<'c> = dyn Fn(&Conv2d, Tensor<4>) -> Tensor<4> + 'c;
+use crate::kernels::max_pool2d;
 use burn::nn::{
     BatchNorm, BatchNormConfig, GroupNorm, GroupNormConfig, Linear, LinearConfig, PaddingConfig2d,
 };
 use burn::store::{ModuleSnapshot, PytorchStore};
 use burn::tensor::activation::relu;
-use burn::tensor::module::max_pool2d;
 use burn::tensor::ops::MaxPoolOptions;
 use burn::tensor::{Device, Tensor};
 

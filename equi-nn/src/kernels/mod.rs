@@ -10,6 +10,7 @@
 //!   gradient's products over patches built on the host.
 //! - [`group_norm`](mod@group_norm): GroupNorm forward and backward in one pass each.
 //! - [`elu`](mod@elu): ELU as one pass, differentiated by [`slope_op`].
+//! - [`max_pool`]: max pooling for inference in two vectorised passes, without the argmax.
 //! - [`heap`]: [`keep_freed_memory`], the allocator setting that keeps tensor buffers off
 //!   fresh pages; a program calls it once at start.
 
@@ -21,6 +22,7 @@ pub mod conv2d;
 pub mod elu;
 pub mod group_norm;
 pub mod heap;
+pub mod max_pool;
 pub mod prepared_conv;
 pub mod slope;
 pub mod tiled_conv;
@@ -34,6 +36,7 @@ pub use conv2d::{conv2d, forward_conv2d};
 pub use elu::elu;
 pub use group_norm::group_norm;
 pub use heap::keep_freed_memory;
+pub use max_pool::max_pool2d;
 pub use prepared_conv::{PreparedConv2d, PreparedConvs};
 pub use slope::slope_op;
 
@@ -41,6 +44,27 @@ pub use slope::slope_op;
 /// products and this module's backward apply.
 pub fn is_cpu(device: &Device) -> bool {
     *device == Device::flex() || *device == Device::ndarray()
+}
+
+/// A raw pointer that rayon's jobs may share; each job writes its own elements.
+#[derive(Clone, Copy)]
+struct Shared(*mut f32);
+// SAFETY: the jobs that share one write disjoint elements (see each use).
+unsafe impl Send for Shared {}
+unsafe impl Sync for Shared {}
+
+impl Shared {
+    /// The pointer (a method, so that closures capture the whole `Shared`).
+    fn at(self, offset: usize) -> *mut f32 {
+        // SAFETY: callers stay inside the allocation the pointer came from.
+        unsafe { self.0.add(offset) }
+    }
+}
+
+/// Whether `t` is an f32 tensor on flex without autodiff (device equality ignores autodiff).
+pub(crate) fn plain_flex_f32<const D: usize>(t: &burn::tensor::Tensor<D>) -> bool {
+    let device = t.device();
+    device == Device::flex() && !device.is_autodiff() && t.dtype() == burn::tensor::DType::F32
 }
 
 /// An f32 flex tensor's values in place (no copy): `None` for other backends and dtypes and for

@@ -16,10 +16,10 @@ use burn::backend::tensor::FloatTensor;
 use burn::backend::{backend_extension, Backend, Flex, TensorMetadata};
 use burn::nn::conv::Conv2d;
 use burn::tensor::ops::ConvOptions;
-use burn::tensor::{DType, Device, Shape, Tensor, TensorData};
+use burn::tensor::{Shape, Tensor, TensorData};
 
 use super::conv2d::options_of;
-use super::{forward_conv2d, values_of, winograd};
+use super::{forward_conv2d, plain_flex_f32, values_of, winograd};
 
 /// One layer's prepared Winograd filters, bias and options.
 #[derive(Debug, Clone)]
@@ -56,12 +56,6 @@ impl PreparedConvBackend for Flex {}
 pub struct PreparedConv2d<'a> {
     conv: &'a Conv2d,
     winograd: Option<WinogradLayer>,
-}
-
-/// Whether `t` is an f32 tensor on flex without autodiff (device equality ignores autodiff).
-fn plain_flex_f32<const D: usize>(t: &Tensor<D>) -> bool {
-    let device = t.device();
-    device == Device::flex() && !device.is_autodiff() && t.dtype() == DType::F32
 }
 
 /// An f32 flex tensor's values (`None` elsewhere).
@@ -153,6 +147,7 @@ mod tests {
     use crate::kernels::testing::{differing_bits, max_rel, values};
     use burn::nn::conv::Conv2dConfig;
     use burn::nn::PaddingConfig2d;
+    use burn::tensor::Device;
 
     fn host(t: Tensor<4>) -> Vec<f32> {
         t.into_data().try_to_vec::<f32>().unwrap()

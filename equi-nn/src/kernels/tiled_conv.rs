@@ -6,8 +6,9 @@
 //! `gemm(w_flat [C_out, k_h k_w C_in], cols^T) -> [C_out, tile]`. Its patch loop copies one
 //! value at a time and its write-back is strided in both arrays; on the CPU preset that is
 //! more time than the products. Here the patches are filled one in-bounds kernel row at a time
-//! (`k_w C_in` contiguous NHWC values for stride and dilation 1), the write-back copies whole
-//! rows, and the NHWC conversion runs in parallel over blocks of pixels. The matrices handed to `gemm`,
+//! (`k_w C_in` contiguous NHWC values for stride and dilation 1), each tile's product is
+//! written in place into the output's rows, and the NHWC conversion and the filter layout run
+//! in parallel (over blocks of pixels, over output channels). The matrices handed to `gemm`,
 //! its arguments and the bias addition are burn-flex's, so the output is bit for bit its own
 //! (tested for every layer shape of the CPU preset's encoder and its weight gradients).
 //!
@@ -16,6 +17,8 @@
 
 use burn::tensor::ops::ConvOptions;
 use rayon::prelude::*;
+
+use super::Shared;
 
 /// Output positions per patch tile (burn-flex's `TILE_SIZE`).
 const TILE: usize = 512;
@@ -77,68 +80,62 @@ pub fn conv2d(
 
     // [C_out, C_in, k_h, k_w] -> [C_out, k_h, k_w, C_in].
     let mut w_flat = vec![0f32; c_out * col_len];
-    for o in 0..c_out {
-        for c in 0..c_in {
-            for k in 0..kh * kw {
-                w_flat[o * col_len + k * c_in + c] = w[(o * c_in + c) * kh * kw + k];
+    w_flat.par_chunks_mut(col_len).zip(w.par_chunks(col_len)).for_each(|(dst, src)| {
+        for (c, taps) in src.chunks_exact(kh * kw).enumerate() {
+            for (k, &v) in taps.iter().enumerate() {
+                dst[k * c_in + c] = v;
             }
         }
-    }
+    });
     let image = c_in * h * wd;
     let nhwc = to_nhwc(x, c_in, h * wd);
 
     let tiles = spatial.div_ceil(TILE);
     let mut out = vec![0f32; batch * c_out * spatial];
-    // One job per (image, tile); each writes `[C_out, tile]` rows of its own image.
-    let results: Vec<(usize, usize, Vec<f32>)> = (0..batch * tiles)
-        .into_par_iter()
-        .map(|job| {
-            let (b, t) = (job / tiles, job % tiles);
-            let (start, end) = (t * TILE, ((t + 1) * TILE).min(spatial));
-            let n = end - start;
-            let mut cols = vec![0f32; n * col_len];
-            let src = &nhwc[b * image..(b + 1) * image];
-            for (row, q) in cols.chunks_exact_mut(col_len).zip(start..end) {
-                let (oy, ox) = (q / wo, q % wo);
-                for i in 0..kh {
-                    let iy = (oy * s[0] + i * d[0]) as isize - p[0] as isize;
-                    if iy < 0 || iy >= h as isize {
-                        continue;
+    let dst = Shared(out.as_mut_ptr());
+    // One job per (image, tile); each writes the columns `start..end` of its image's rows.
+    (0..batch * tiles).into_par_iter().for_each(|job| {
+        let (b, t) = (job / tiles, job % tiles);
+        let (start, end) = (t * TILE, ((t + 1) * TILE).min(spatial));
+        let n = end - start;
+        let mut cols = vec![0f32; n * col_len];
+        let src = &nhwc[b * image..(b + 1) * image];
+        for (row, q) in cols.chunks_exact_mut(col_len).zip(start..end) {
+            let (oy, ox) = (q / wo, q % wo);
+            for i in 0..kh {
+                let iy = (oy * s[0] + i * d[0]) as isize - p[0] as isize;
+                if iy < 0 || iy >= h as isize {
+                    continue;
+                }
+                let line = &src[iy as usize * wd * c_in..(iy as usize + 1) * wd * c_in];
+                let dst = &mut row[i * kw * c_in..(i + 1) * kw * c_in];
+                let x0 = (ox * s[1]) as isize - p[1] as isize;
+                if d[1] == 1 {
+                    // Kernel columns j with 0 <= x0 + j < W, copied as one run.
+                    let j0 = (-x0).max(0) as usize;
+                    let j1 = ((wd as isize - x0).min(kw as isize)).max(0) as usize;
+                    if j0 < j1 {
+                        let from = (x0 + j0 as isize) as usize * c_in;
+                        dst[j0 * c_in..j1 * c_in]
+                            .copy_from_slice(&line[from..from + (j1 - j0) * c_in]);
                     }
-                    let line = &src[iy as usize * wd * c_in..(iy as usize + 1) * wd * c_in];
-                    let dst = &mut row[i * kw * c_in..(i + 1) * kw * c_in];
-                    let x0 = (ox * s[1]) as isize - p[1] as isize;
-                    if d[1] == 1 {
-                        // Kernel columns j with 0 <= x0 + j < W, copied as one run.
-                        let j0 = (-x0).max(0) as usize;
-                        let j1 = ((wd as isize - x0).min(kw as isize)).max(0) as usize;
-                        if j0 < j1 {
-                            let from = (x0 + j0 as isize) as usize * c_in;
-                            dst[j0 * c_in..j1 * c_in]
-                                .copy_from_slice(&line[from..from + (j1 - j0) * c_in]);
-                        }
-                    } else {
-                        for j in 0..kw {
-                            let ix = x0 + (j * d[1]) as isize;
-                            if ix >= 0 && ix < wd as isize {
-                                let from = ix as usize * c_in;
-                                dst[j * c_in..(j + 1) * c_in]
-                                    .copy_from_slice(&line[from..from + c_in]);
-                            }
+                } else {
+                    for j in 0..kw {
+                        let ix = x0 + (j * d[1]) as isize;
+                        if ix >= 0 && ix < wd as isize {
+                            let from = ix as usize * c_in;
+                            dst[j * c_in..(j + 1) * c_in].copy_from_slice(&line[from..from + c_in]);
                         }
                     }
                 }
             }
-            (b, start, gemm(&w_flat, &cols, c_out, col_len, n))
-        })
-        .collect();
-    for (b, start, r) in results {
-        let n = r.len() / c_out;
-        for o in 0..c_out {
-            let at = (b * c_out + o) * spatial + start;
-            out[at..at + n].copy_from_slice(&r[o * n..(o + 1) * n]);
         }
-    }
+        // SAFETY: this job's block of `out` is rows `b C_out ..` (row stride `spatial`),
+        // columns `start..end`, which no other job writes.
+        unsafe {
+            gemm(&w_flat, &cols, c_out, col_len, n, dst.at(b * c_out * spatial + start), spatial)
+        };
+    });
     if let Some(bias) = bias {
         for (row, channel) in out.chunks_exact_mut(spatial).zip(bias.iter().cycle()) {
             row.iter_mut().for_each(|v| *v += channel);
@@ -168,23 +165,26 @@ fn to_nhwc(x: &[f32], c: usize, q: usize) -> Vec<f32> {
 }
 
 /// burn-flex's `gemm_f32` for its convolution: `a [m, k] x b^T` with `b: [n, k]` row-major,
-/// `[m, n]` out, the products split over threads from `192^3` multiply-adds.
-fn gemm(a: &[f32], b: &[f32], m: usize, k: usize, n: usize) -> Vec<f32> {
-    let mut c = vec![0f32; m * n];
+/// `[m, n]` written at `c` with row stride `c_rs`, the products split over threads from
+/// `192^3` multiply-adds (its arithmetic does not depend on where the result goes).
+///
+/// # Safety
+/// `c` points at `m` rows of `n` writable values, `c_rs` apart, that nothing else accesses.
+unsafe fn gemm(a: &[f32], b: &[f32], m: usize, k: usize, n: usize, c: *mut f32, c_rs: usize) {
     let parallelism = if m * n * k >= 192 * 192 * 192 {
         gemm::Parallelism::Rayon(0)
     } else {
         gemm::Parallelism::None
     };
-    // SAFETY: `a` holds m x k, `b` n x k and `c` m x n values, with the strides given.
+    // SAFETY: `a` holds m x k, `b` n x k values with the strides given; `c` is the caller's.
     unsafe {
         gemm::gemm(
             m,
             n,
             k,
-            c.as_mut_ptr(),
+            c,
             1,
-            n as isize,
+            c_rs as isize,
             false,
             a.as_ptr(),
             1,
@@ -200,7 +200,6 @@ fn gemm(a: &[f32], b: &[f32], m: usize, k: usize, n: usize) -> Vec<f32> {
             parallelism,
         );
     }
-    c
 }
 
 #[cfg(test)]

@@ -16,6 +16,8 @@ use burn::tensor::ops::ConvOptions;
 use rayon::prelude::*;
 use std::ops::Range;
 
+use super::Shared;
+
 /// Input and output channels from which the products outweigh the transforms (below it, the
 /// CPU preset's 32-channel layer at batch 16 took 1.7x im2col's time in the `conv_kernels`
 /// bench).
@@ -100,21 +102,6 @@ fn sandwich<const R: usize, const K: usize>(
 #[cfg(target_arch = "x86_64")]
 fn avx2() -> bool {
     std::arch::is_x86_feature_detected!("avx2")
-}
-
-/// A raw pointer that rayon's jobs may share; each job writes its own elements.
-#[derive(Clone, Copy)]
-struct Shared(*mut f32);
-// SAFETY: the jobs that share one write disjoint elements (see each use).
-unsafe impl Send for Shared {}
-unsafe impl Sync for Shared {}
-
-impl Shared {
-    /// The pointer (a method, so that closures capture the whole `Shared`).
-    fn at(self, offset: usize) -> *mut f32 {
-        // SAFETY: callers stay inside the allocation the pointer came from.
-        unsafe { self.0.add(offset) }
-    }
 }
 
 /// A layer's filters transformed once: `U [E, C_out, C_in]`, `U[e][o][c] = (G w[o][c] G^T)_e`.

@@ -242,40 +242,36 @@ struct Layer {
 /// The input tiles of tile rows `rows` (row `r` is row `r % ty` of image `r / ty`) transformed
 /// into `v`: `V [C_in, E, stride]`, `V[c][e][t] = (B^T d_{t,c} B)_e` for `t < tiles`.
 fn input_tiles(x: &[f32], l: &Layer, rows: Range<usize>, strip: Strip, v: &mut [f32]) {
+    let job = Inputs { x, l, rows, stride: strip.stride };
     v.par_chunks_mut(E * strip.stride).enumerate().for_each(|(c, vc)| {
         #[cfg(target_arch = "x86_64")]
         if avx2() {
             // SAFETY: the CPU has AVX2.
-            return unsafe { input_channel_avx2(x, l, rows.clone(), strip.stride, c, vc) };
+            return unsafe { input_channel_avx2(&job, c, vc) };
         }
-        input_channel(x, l, rows.clone(), strip.stride, c, vc)
+        input_channel(&job, c, vc)
     });
+}
+
+/// What the input transform reads: the images, the layer, its tile rows and the strip stride.
+struct Inputs<'a> {
+    x: &'a [f32],
+    l: &'a Layer,
+    rows: Range<usize>,
+    stride: usize,
 }
 
 /// [`input_channel`] compiled for AVX2 (8-lane vectors).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn input_channel_avx2(
-    x: &[f32],
-    l: &Layer,
-    rows: Range<usize>,
-    stride: usize,
-    c: usize,
-    vc: &mut [f32],
-) {
-    input_channel(x, l, rows, stride, c, vc)
+unsafe fn input_channel_avx2(job: &Inputs, c: usize, vc: &mut [f32]) {
+    input_channel(job, c, vc)
 }
 
 /// Channel `c` of [`input_tiles`]: `vc = V[c]`.
 #[inline(always)]
-fn input_channel(
-    x: &[f32],
-    l: &Layer,
-    rows: Range<usize>,
-    stride: usize,
-    c: usize,
-    vc: &mut [f32],
-) {
+fn input_channel(job: &Inputs, c: usize, vc: &mut [f32]) {
+    let Inputs { x, l, ref rows, stride } = *job;
     // One input row, zero-padded to whole groups of L tiles, and the N rows of one tile row
     // split by column phase: `band[i][ph][q]` is column `q M + ph` of row `i`, so that column
     // `j` of L neighbouring tiles is one contiguous run, `band[i][j % M][t0 + j / M..][..L]`.

@@ -32,23 +32,32 @@ pub enum Encoder {
     Pretrained(PretrainedFaEncoder),
 }
 
-impl ImageEncoder for Encoder {
-    fn encode(&self, images: Tensor<4>) -> equi_nn::Result<Tensor<2>> {
-        match self {
-            Self::Equi(e) => e.encode(images),
-            Self::Cnn(e) => e.encode(images),
-            Self::Pretrained(e) => e.encode((images + 1.0) / 2.0),
-        }
-    }
+/// [`ImageEncoder`] for an enum of the three encoder kinds (`Equi`, `Cnn`, `Pretrained`), each
+/// variant delegating; images come in [-1, 1], and the Frame-Averaged ResNet takes them in
+/// [0, 1].
+macro_rules! delegate_image_encoder {
+    ($ty:ty) => {
+        impl ImageEncoder for $ty {
+            fn encode(&self, images: Tensor<4>) -> equi_nn::Result<Tensor<2>> {
+                match self {
+                    Self::Equi(e) => e.encode(images),
+                    Self::Cnn(e) => e.encode(images),
+                    Self::Pretrained(e) => e.encode((images + 1.0) / 2.0),
+                }
+            }
 
-    fn output(&self) -> FeatureRepresentation {
-        match self {
-            Self::Equi(e) => e.output(),
-            Self::Cnn(e) => e.output(),
-            Self::Pretrained(e) => e.output(),
+            fn output(&self) -> FeatureRepresentation {
+                match self {
+                    Self::Equi(e) => e.output(),
+                    Self::Cnn(e) => e.output(),
+                    Self::Pretrained(e) => e.output(),
+                }
+            }
         }
-    }
+    };
 }
+
+delegate_image_encoder!(Encoder);
 
 impl Encoder {
     /// The encoder as inference runs it on fixed weights: the equivariant encoder exported
@@ -97,23 +106,7 @@ pub enum PreparedEncoder<'a> {
     Pretrained(PreparedFaEncoder<'a>),
 }
 
-impl ImageEncoder for PreparedEncoder<'_> {
-    fn encode(&self, images: Tensor<4>) -> equi_nn::Result<Tensor<2>> {
-        match self {
-            Self::Equi(e) => e.encode(images),
-            Self::Cnn(e) => e.encode(images),
-            Self::Pretrained(e) => e.encode((images + 1.0) / 2.0),
-        }
-    }
-
-    fn output(&self) -> FeatureRepresentation {
-        match self {
-            Self::Equi(e) => e.output(),
-            Self::Cnn(e) => e.output(),
-            Self::Pretrained(e) => e.output(),
-        }
-    }
-}
+delegate_image_encoder!(PreparedEncoder<'_>);
 
 /// The trained policy.
 pub type Policy = DiffusionPolicy<Encoder>;

@@ -11,6 +11,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 
 use burn::tensor::Device;
+use diffusion::policy::SamplingWeights;
 use mimicgen_policy::config::{Preset, RunConfig};
 use mimicgen_policy::dataset::keys;
 use mimicgen_policy::policy::{untrained, with_sampling_weights, Policy};
@@ -100,6 +101,18 @@ fn request(o: &Observation, extra: Vec<(&str, Value)>) -> Value {
     protocol::map(entries)
 }
 
+/// One chunk in process, sampled with `weights`.
+fn chunk_with(
+    policy: &Policy,
+    weights: &SamplingWeights,
+    config: &RunConfig,
+    history: &[&Observation],
+    seed: u64,
+) -> Vec<f32> {
+    let h: VecDeque<Observation> = history.iter().map(|&o| o.clone()).collect();
+    batcher::infer(policy, weights, config, &[&h], &[seed], &Device::flex()).unwrap().remove(0)
+}
+
 /// The chunk in process, with the weights laid out as the server's worker lays them out.
 fn in_process(
     policy: &Policy,
@@ -107,12 +120,7 @@ fn in_process(
     history: &[&Observation],
     seed: u64,
 ) -> Vec<f32> {
-    let h: VecDeque<Observation> = history.iter().map(|&o| o.clone()).collect();
-    with_sampling_weights(policy, |w| {
-        batcher::infer(policy, w, config, &[&h], &[seed], &Device::flex())
-    })
-    .unwrap()
-    .remove(0)
+    with_sampling_weights(policy, |w| Ok(chunk_with(policy, w, config, history, seed))).unwrap()
 }
 
 /// The chunk in process through the policy's own equivariant modules (no export).
@@ -122,9 +130,7 @@ fn in_process_modules(
     history: &[&Observation],
     seed: u64,
 ) -> Vec<f32> {
-    let h: VecDeque<Observation> = history.iter().map(|&o| o.clone()).collect();
-    let weights = policy.sampling_weights().unwrap();
-    batcher::infer(policy, &weights, config, &[&h], &[seed], &Device::flex()).unwrap().remove(0)
+    chunk_with(policy, &policy.sampling_weights().unwrap(), config, history, seed)
 }
 
 fn assert_close(got: &[f32], want: &[f32], tol: f32, what: &str) {

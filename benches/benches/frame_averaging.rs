@@ -1,13 +1,14 @@
 //! The paper's Pretrain + FA encoder on the CPU backend (flex): ResNet-18 trunk (GroupNorm)
 //! over the 8 rotations of a 76x76 crop, AttentionPool2d, regular Frame Averaging; inference
-//! also with the trunk's convolutions prepared (`PretrainedFaEncoder::prepare`).
+//! also with the trunk's convolutions prepared (`PretrainedFaEncoder::prepare`), and that trunk
+//! alone on 8 images.
 //! The `peers` bench times the same workloads against PyTorch in one run.
 
 use std::time::Duration;
 
 use burn::tensor::{Device, Distribution, Tensor};
 use criterion::{criterion_group, criterion_main, Criterion};
-use equi_nn::encoder::{ImageEncoder, PretrainedFaEncoderConfig};
+use equi_nn::encoder::{ImageEncoder, PretrainedFaEncoderConfig, ResNetConfig};
 
 fn bench(c: &mut Criterion) {
     equi_nn::kernels::keep_freed_memory();
@@ -23,6 +24,13 @@ fn bench(c: &mut Criterion) {
     let prepared = enc.prepare();
     g.bench_function("inference_one_observation_prepared", |b| {
         b.iter(|| prepared.encode(one.clone()).unwrap().into_data())
+    });
+    // The trunk alone on the 8 rotated copies, the PyTorch peer's workload.
+    let copies = Tensor::<4>::random([8, 3, 76, 76], Distribution::Default, &dev);
+    let resnet = ResNetConfig::group_norm_trunk(64, [2, 2, 2, 2]).init(&dev).unwrap();
+    let convs = resnet.prepare();
+    g.bench_function("trunk_8_images_prepared", |b| {
+        b.iter(|| resnet.prepared_trunk(&convs, copies.clone()).into_data())
     });
     let ad = dev.clone().autodiff();
     let train = PretrainedFaEncoderConfig::new().init(&ad).unwrap();

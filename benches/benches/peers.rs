@@ -26,7 +26,9 @@ use burn::tensor::{Device, Distribution, Tensor};
 use diffusion::kernels::HostWeights;
 use diffusion::policy::{ObservationBatch, SamplingWeights};
 use diffusion::unet::UnetConvs;
-use equi_nn::encoder::{EquiResNetEncoderConfig, ImageEncoder, PretrainedFaEncoderConfig};
+use equi_nn::encoder::{
+    EquiResNetEncoderConfig, ImageEncoder, PretrainedFaEncoderConfig, ResNetConfig,
+};
 use mimicgen_policy::config::{Preset, RunConfig, SamplerKind};
 use mimicgen_policy::dataset::sampler::proprio_dim;
 use mimicgen_policy::policy::{untrained, Policy};
@@ -154,6 +156,18 @@ fn encoder_rows(python: &Path, scripts: &Path, unet_py: &Path, rows: &mut Vec<Ro
         workload: "FA8 ResNet-18: inference, one observation, weights laid out once".into(),
         peer_ms: field(&p, "resnet18_fa8_infer_b1_ms"),
         equi_ms: fa_laid_out,
+    });
+    // The peer's own workload: the trunk alone on 8 images (its BatchNorm at eval; here the
+    // paper's GroupNorm, which also computes each map's statistics).
+    let trunk = ResNetConfig::group_norm_trunk(64, [2, 2, 2, 2]).init(&dev).unwrap();
+    let convs = trunk.prepare();
+    let copies = Tensor::<4>::random([8, 3, 76, 76], Distribution::Default, &dev);
+    rows.push(Row {
+        workload: "FA8 ResNet-18: the trunk alone on 8 images, weights laid out once".into(),
+        peer_ms: field(&p, "resnet18_fa8_infer_b1_ms"),
+        equi_ms: median_ms(2, 10, || {
+            trunk.prepared_trunk(&convs, copies.clone()).into_data();
+        }),
     });
     rows.push(Row {
         workload: "FA8 ResNet-18: training step, batch 64 (512 images)".into(),

@@ -197,22 +197,32 @@ pub fn conv2d_with(
     let (ho, wo) = (h + 2 * p - 2, wd + 2 * p - 2);
     let layer = Layer { c_in, c_out, h, w: wd, p, ho, wo, ty: ho.div_ceil(M), tx: wo.div_ceil(M) };
     let mut out = vec![0f32; batch * c_out * ho * wo];
-    // Tile rows (over all images) per chunk, so that its V and Mt stay within the budget.
+    // Tile rows (over all images) per chunk, so that its V and Mt stay within the budget. Where
+    // V and Mt outweigh the filters, at least one chunk per thread: each then runs on one core,
+    // whose cache keeps what its transforms write and its products read (its steps' own
+    // parallel loops still take idle threads). Elsewhere each step is split over the threads.
     let rows = batch * layer.ty;
-    let chunk = (BUDGET / (E * (c_in + c_out) * layer.tx)).clamp(1, rows);
-    // Each chunk overwrites every element of both buffers it uses, but the tile lanes past
-    // the last tile of a position (see `Strip`).
-    let mut v = vec![0f32; c_in * E * (chunk * layer.tx + L)];
-    let mut m = vec![0f32; c_out * E * (chunk * layer.tx + L)];
-    let dst = Shared(out.as_mut_ptr());
-    for r0 in (0..rows).step_by(chunk) {
-        let r1 = (r0 + chunk).min(rows);
-        let strip = Strip { tiles: (r1 - r0) * layer.tx, stride: (r1 - r0) * layer.tx + L };
-        let (v, m) = (&mut v[..c_in * E * strip.stride], &mut m[..c_out * E * strip.stride]);
-        input_tiles(x, &layer, r0..r1, strip, v);
-        products(v, u, strip, c_in, c_out, m);
-        output_tiles(m, dst, &layer, r0..r1, strip, bias);
+    let budget_rows = (BUDGET / (E * (c_in + c_out) * layer.tx)).clamp(1, rows);
+    let mut chunks = rows.div_ceil(budget_rows);
+    if rows * layer.tx * (c_in + c_out) > c_in * c_out {
+        chunks = chunks.max(rayon::current_num_threads()).min(rows);
     }
+    let longest = rows.div_ceil(chunks) * layer.tx + L;
+    let dst = Shared(out.as_mut_ptr());
+    (0..chunks).into_par_iter().for_each_init(
+        // Each chunk overwrites every element of both buffers it uses, but the tile lanes past
+        // the last tile of a position (see `Strip`).
+        || (vec![0f32; c_in * E * longest], vec![0f32; c_out * E * longest]),
+        |(v, m), k| {
+            let (r0, r1) = (k * rows / chunks, (k + 1) * rows / chunks);
+            let strip = Strip { tiles: (r1 - r0) * layer.tx, stride: (r1 - r0) * layer.tx + L };
+            let (v, m) = (&mut v[..c_in * E * strip.stride], &mut m[..c_out * E * strip.stride]);
+            input_tiles(x, &layer, r0..r1, strip, v);
+            products(v, u, strip, c_in, c_out, m);
+            // SAFETY: the chunks' tile rows are disjoint, and so are the output rows they write.
+            output_tiles(m, dst, &layer, r0..r1, strip, bias);
+        },
+    );
     out
 }
 

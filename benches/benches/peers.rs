@@ -144,7 +144,7 @@ fn encoder_rows(python: &Path, scripts: &Path, unet_py: &Path, rows: &mut Vec<Ro
         fa_enc.encode(obs.clone()).unwrap().into_data();
     });
     rows.push(Row {
-        workload: "FA8 ResNet-18: inference, one observation (8 images)".into(),
+        workload: "FA8 encoder (peer: trunk alone): inference, one observation (8 images)".into(),
         peer_ms: field(&p, "resnet18_fa8_infer_b1_ms"),
         equi_ms: fa_inf,
     });
@@ -153,7 +153,9 @@ fn encoder_rows(python: &Path, scripts: &Path, unet_py: &Path, rows: &mut Vec<Ro
         fa_prepared.encode(obs.clone()).unwrap().into_data();
     });
     rows.push(Row {
-        workload: "FA8 ResNet-18: inference, one observation, weights laid out once".into(),
+        workload:
+            "FA8 encoder (peer: trunk alone): inference, one observation, weights laid out once"
+                .into(),
         peer_ms: field(&p, "resnet18_fa8_infer_b1_ms"),
         equi_ms: fa_laid_out,
     });
@@ -170,7 +172,7 @@ fn encoder_rows(python: &Path, scripts: &Path, unet_py: &Path, rows: &mut Vec<Ro
         }),
     });
     rows.push(Row {
-        workload: "FA8 ResNet-18: training step, batch 64 (512 images)".into(),
+        workload: "FA8 encoder (peer: trunk alone): training step, batch 64 (512 images)".into(),
         peer_ms: field(&p, "resnet18_fa8_train_step_ms"),
         equi_ms: train_step_ms(&fa.init(&ad).unwrap(), &ad, 2),
     });

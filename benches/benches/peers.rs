@@ -13,7 +13,8 @@
 //! `diffusion/tests/reference/conditional_unet1d.py`, checked against the original by the U-Net
 //! parity test; `benches/peers/policy_chunk_batches.py` runs `policy_chunk.py` and times its
 //! chunk at batch 8 too. Each side takes the median of the same number of repetitions after the
-//! same warm-up; the peer runs first, then equi, workload group by group, minutes apart at most.
+//! same warm-up. Workload group by group, the peer runs before and after equi, and each PyTorch
+//! figure is the faster of its two runs.
 //! After the table: the read floor of the U-Net's weights (f32 and bf16) against a batch-1
 //! step, and how far bf16 weights move a chunk's actions.
 
@@ -56,6 +57,35 @@ struct Row {
     equi_ms: f64,
 }
 
+/// One of equi's figures and the field of the peer's JSON it is compared with (`to_ms` turns
+/// that field into milliseconds).
+struct Timed {
+    workload: String,
+    key: String,
+    to_ms: f64,
+    equi_ms: f64,
+}
+
+impl Timed {
+    fn new(workload: &str, key: &str, to_ms: f64, equi_ms: f64) -> Self {
+        Self { workload: workload.into(), key: key.into(), to_ms, equi_ms }
+    }
+}
+
+/// The rows of a group whose peer ran once `before` and once `after` equi's figures: each
+/// PyTorch figure is the faster of its two runs, so that a slow phase of the machine during one
+/// of them does not count against PyTorch.
+fn bracketed(before: &serde_json::Value, after: &serde_json::Value, timed: Vec<Timed>) -> Vec<Row> {
+    timed
+        .into_iter()
+        .map(|t| Row {
+            peer_ms: field(before, &t.key).min(field(after, &t.key)) * t.to_ms,
+            workload: t.workload,
+            equi_ms: t.equi_ms,
+        })
+        .collect()
+}
+
 fn peer(python: &Path, script: &Path, args: &[&str], unet_py: &Path) -> serde_json::Value {
     eprintln!("peer: {} {}", script.display(), args.join(" "));
     let out = Command::new(python)
@@ -86,18 +116,16 @@ fn field(v: &serde_json::Value, key: &str) -> f64 {
 }
 
 fn encoder_rows(python: &Path, scripts: &Path, unet_py: &Path, rows: &mut Vec<Row>) {
-    let p = peer(python, &scripts.join("equi_encoder.py"), &[], unet_py);
+    let script = scripts.join("equi_encoder.py");
+    let before = peer(python, &script, &[], unet_py);
+    let mut timed = vec![];
     let dev = Device::flex();
     dev.seed(0);
 
     let t = Instant::now();
     let enc = EquiResNetEncoderConfig::new().init(&dev).unwrap();
     let build_ms = t.elapsed().as_secs_f64() * 1e3;
-    rows.push(Row {
-        workload: "C8 encoder: build (bases + init)".into(),
-        peer_ms: field(&p, "equi_enc_build_s") * 1e3,
-        equi_ms: build_ms,
-    });
+    timed.push(Timed::new("C8 encoder: build (bases + init)", "equi_enc_build_s", 1e3, build_ms));
     let one = Tensor::<4>::random([1, 3, 76, 76], Distribution::Default, &dev);
     let modules = median_ms(2, 10, || {
         enc.encode(one.clone()).unwrap().into_data();
@@ -110,30 +138,33 @@ fn encoder_rows(python: &Path, scripts: &Path, unet_py: &Path, rows: &mut Vec<Ro
     let laid_out = median_ms(2, 10, || {
         prepared.forward(one.clone()).into_data();
     });
-    let peer_inf = field(&p, "equi_enc_infer_b1_ms");
-    rows.push(Row {
-        workload: "C8 encoder: inference, batch 1, equivariant modules".into(),
-        peer_ms: peer_inf,
-        equi_ms: modules,
-    });
-    rows.push(Row {
-        workload: "C8 encoder: inference, batch 1, equi exported (peer: modules)".into(),
-        peer_ms: peer_inf,
-        equi_ms: plain,
-    });
-    rows.push(Row {
-        workload: "C8 encoder: inference, batch 1, equi exported, weights laid out once".into(),
-        peer_ms: peer_inf,
-        equi_ms: laid_out,
-    });
+    timed.push(Timed::new(
+        "C8 encoder: inference, batch 1, equivariant modules",
+        "equi_enc_infer_b1_ms",
+        1.0,
+        modules,
+    ));
+    timed.push(Timed::new(
+        "C8 encoder: inference, batch 1, equi exported (peer: modules)",
+        "equi_enc_infer_b1_ms",
+        1.0,
+        plain,
+    ));
+    timed.push(Timed::new(
+        "C8 encoder: inference, batch 1, equi exported, weights laid out once",
+        "equi_enc_infer_b1_ms",
+        1.0,
+        laid_out,
+    ));
 
     let ad = dev.clone().autodiff();
     let train = EquiResNetEncoderConfig::new().init(&ad).unwrap();
-    rows.push(Row {
-        workload: "C8 encoder: training step, batch 64".into(),
-        peer_ms: field(&p, "equi_enc_train_step_ms"),
-        equi_ms: train_step_ms(&train, &ad, 3),
-    });
+    timed.push(Timed::new(
+        "C8 encoder: training step, batch 64",
+        "equi_enc_train_step_ms",
+        1.0,
+        train_step_ms(&train, &ad, 3),
+    ));
 
     // The peer times the trunk alone on the 8 rotated images; equi's figure also holds the
     // rotations, the attention pool and the average over the group.
@@ -143,39 +174,43 @@ fn encoder_rows(python: &Path, scripts: &Path, unet_py: &Path, rows: &mut Vec<Ro
     let fa_inf = median_ms(2, 10, || {
         fa_enc.encode(obs.clone()).unwrap().into_data();
     });
-    rows.push(Row {
-        workload: "FA8 encoder (peer: trunk alone): inference, one observation (8 images)".into(),
-        peer_ms: field(&p, "resnet18_fa8_infer_b1_ms"),
-        equi_ms: fa_inf,
-    });
+    timed.push(Timed::new(
+        "FA8 encoder (peer: trunk alone): inference, one observation (8 images)",
+        "resnet18_fa8_infer_b1_ms",
+        1.0,
+        fa_inf,
+    ));
     let fa_prepared = fa_enc.prepare();
     let fa_laid_out = median_ms(2, 10, || {
         fa_prepared.encode(obs.clone()).unwrap().into_data();
     });
-    rows.push(Row {
-        workload:
-            "FA8 encoder (peer: trunk alone): inference, one observation, weights laid out once"
-                .into(),
-        peer_ms: field(&p, "resnet18_fa8_infer_b1_ms"),
-        equi_ms: fa_laid_out,
-    });
+    timed.push(Timed::new(
+        "FA8 encoder (peer: trunk alone): inference, one observation, weights laid out once",
+        "resnet18_fa8_infer_b1_ms",
+        1.0,
+        fa_laid_out,
+    ));
     // The peer's own workload: the trunk alone on 8 images (its BatchNorm at eval; here the
     // paper's GroupNorm, which also computes each map's statistics).
     let trunk = ResNetConfig::group_norm_trunk(64, [2, 2, 2, 2]).init(&dev).unwrap();
     let convs = trunk.prepare();
     let copies = Tensor::<4>::random([8, 3, 76, 76], Distribution::Default, &dev);
-    rows.push(Row {
-        workload: "FA8 ResNet-18: the trunk alone on 8 images, weights laid out once".into(),
-        peer_ms: field(&p, "resnet18_fa8_infer_b1_ms"),
-        equi_ms: median_ms(2, 10, || {
+    timed.push(Timed::new(
+        "FA8 ResNet-18: the trunk alone on 8 images, weights laid out once",
+        "resnet18_fa8_infer_b1_ms",
+        1.0,
+        median_ms(2, 10, || {
             trunk.prepared_trunk(&convs, copies.clone()).into_data();
         }),
-    });
-    rows.push(Row {
-        workload: "FA8 encoder (peer: trunk alone): training step, batch 64 (512 images)".into(),
-        peer_ms: field(&p, "resnet18_fa8_train_step_ms"),
-        equi_ms: train_step_ms(&fa.init(&ad).unwrap(), &ad, 2),
-    });
+    ));
+    timed.push(Timed::new(
+        "FA8 encoder (peer: trunk alone): training step, batch 64 (512 images)",
+        "resnet18_fa8_train_step_ms",
+        1.0,
+        train_step_ms(&fa.init(&ad).unwrap(), &ad, 2),
+    ));
+    let after = peer(python, &script, &[], unet_py);
+    rows.extend(bracketed(&before, &after, timed));
 }
 
 /// Median milliseconds of a forward + backward of `encoder` on a batch of 64 76x76 images, the
@@ -201,7 +236,8 @@ enum Weights {
 fn chunk_rows(python: &Path, scripts: &Path, unet_py: &Path, rows: &mut Vec<Row>) -> Vec<String> {
     let batches = Path::new(env!("CARGO_MANIFEST_DIR")).join("peers/policy_chunk_batches.py");
     let chunk_py = scripts.join("policy_chunk.py");
-    let p = peer(python, &batches, &[chunk_py.to_str().expect("a UTF-8 path")], unet_py);
+    let args = [chunk_py.to_str().expect("a UTF-8 path")];
+    let before = peer(python, &batches, &args, unet_py);
     let dev = Device::flex();
     dev.seed(0);
     let mut config = RunConfig::preset(Preset::Paper);
@@ -241,24 +277,27 @@ fn chunk_rows(python: &Path, scripts: &Path, unet_py: &Path, rows: &mut Vec<Row>
                 .into_data();
         })
     };
-    let peer_b1 = field(&p, "ddim16_b1_s") * 1e3;
-    let mut row = |workload: &str, peer_ms: f64, equi_ms: f64| {
-        rows.push(Row { workload: workload.into(), peer_ms, equi_ms })
+    let mut timed = vec![];
+    let mut row = |workload: &str, key: &str, equi_ms: f64| {
+        timed.push(Timed::new(workload, key, 1e3, equi_ms))
     };
-    row("paper-size chunk, DDIM-16, batch 1", peer_b1, chunk(&ddim, 1, Weights::PerChunk, 1, 3));
+    let b1 = "ddim16_b1_s";
+    row("paper-size chunk, DDIM-16, batch 1", b1, chunk(&ddim, 1, Weights::PerChunk, 1, 3));
     let once = chunk(&ddim, 1, Weights::Once(HostWeights::F32), 1, 3);
-    row("paper-size chunk, DDIM-16, batch 1, weights laid out once (as served)", peer_b1, once);
+    row("paper-size chunk, DDIM-16, batch 1, weights laid out once (as served)", b1, once);
     let bf16 = chunk(&ddim, 1, Weights::Once(HostWeights::Bf16), 1, 3);
-    row("paper-size chunk, DDIM-16, batch 1, bf16 U-Net weights laid out once", peer_b1, bf16);
+    row("paper-size chunk, DDIM-16, batch 1, bf16 U-Net weights laid out once", b1, bf16);
     let ddpm100 = chunk(&ddpm, 1, Weights::PerChunk, 1, 1);
-    row("paper-size chunk, DDPM-100, batch 1", field(&p, "ddpm100_b1_s") * 1e3, ddpm100);
+    row("paper-size chunk, DDPM-100, batch 1", "ddpm100_b1_s", ddpm100);
     for batch in [8, 50] {
         row(
             &format!("paper-size chunk, DDIM-16, batch {batch}"),
-            field(&p, &format!("ddim16_b{batch}_s")) * 1e3,
+            &format!("ddim16_b{batch}_s"),
             chunk(&ddim, batch, Weights::PerChunk, 1, 1),
         );
     }
+    let after = peer(python, &batches, &args, unet_py);
+    rows.extend(bracketed(&before, &after, timed));
     let mut notes = vec![];
     // The floor of a batch-1 step: reading every U-Net weight once, on both cores.
     let params = ddim.unet.num_params();

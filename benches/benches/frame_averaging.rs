@@ -1,14 +1,18 @@
 //! The paper's Pretrain + FA encoder on the CPU backend (flex): ResNet-18 trunk (GroupNorm)
 //! over the 8 rotations of a 76x76 crop, AttentionPool2d, regular Frame Averaging; inference
-//! also with the trunk's convolutions prepared (`PretrainedFaEncoder::prepare`), and that trunk
-//! alone on 8 images.
+//! also with the trunk's convolutions prepared (`PretrainedFaEncoder::prepare`), that trunk
+//! alone on 8 images, and its prepared layers that Winograd does not take (the 7x7 stem, the
+//! stride-2 3x3 and 1x1 layers) on their 8-image inputs.
 //! The `peers` bench times the same workloads against PyTorch in one run.
 
 use std::time::Duration;
 
+use burn::nn::conv::Conv2dConfig;
+use burn::nn::PaddingConfig2d;
 use burn::tensor::{Device, Distribution, Tensor};
 use criterion::{criterion_group, criterion_main, Criterion};
 use equi_nn::encoder::{ImageEncoder, PretrainedFaEncoderConfig, ResNetConfig};
+use equi_nn::kernels::PreparedConvs;
 
 fn bench(c: &mut Criterion) {
     equi_nn::kernels::keep_freed_memory();
@@ -32,6 +36,30 @@ fn bench(c: &mut Criterion) {
     g.bench_function("trunk_8_images_prepared", |b| {
         b.iter(|| resnet.prepared_trunk(&convs, copies.clone()).into_data())
     });
+    {
+        // (name, input, output channels, kernel, stride, padding).
+        let shapes = [
+            ("stem", [8, 3, 76, 76], 64, 7, 2, 3),
+            ("s2_64_128", [8, 64, 19, 19], 128, 3, 2, 1),
+            ("s2_128_256", [8, 128, 10, 10], 256, 3, 2, 1),
+            ("s2_256_512", [8, 256, 5, 5], 512, 3, 2, 1),
+            ("ds_64_128", [8, 64, 19, 19], 128, 1, 2, 0),
+            ("ds_128_256", [8, 128, 10, 10], 256, 1, 2, 0),
+            ("ds_256_512", [8, 256, 5, 5], 512, 1, 2, 0),
+        ];
+        for (name, xs, co, k, st, p) in shapes {
+            let conv = Conv2dConfig::new([xs[1], co], [k, k])
+                .with_stride([st, st])
+                .with_padding(PaddingConfig2d::Explicit(p, p, p, p))
+                .with_bias(false)
+                .init(&dev);
+            let prepared = PreparedConvs::new([&conv]);
+            let x = Tensor::<4>::random(xs, Distribution::Default, &dev);
+            g.bench_function(format!("layer_{name}"), |b| {
+                b.iter(|| prepared.forward(&conv, x.clone()).into_data())
+            });
+        }
+    }
     let ad = dev.clone().autodiff();
     let train = PretrainedFaEncoderConfig::new().init(&ad).unwrap();
     let batch = Tensor::<4>::random([64, 3, 84, 84], Distribution::Default, &ad);

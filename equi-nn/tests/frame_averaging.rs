@@ -269,8 +269,9 @@ fn pretrained_fa_encoder_is_equivariant_and_loads_torchvision_weights() {
     assert!(e.to_string().contains("expected [batch, 3, 84, 84]"), "{e}");
 }
 
-/// The prepared FA8 ResNet-18 (Winograd filters transformed once) gives the encoder's bits: the
-/// 3x3 blocks run the same Winograd code on the same filters, the other layers the same paths.
+/// The prepared FA8 ResNet-18 (Winograd filters transformed once) gives the encoder's features
+/// within f32 rounding: the 3x3 blocks run the same Winograd code on the same filters, the last
+/// stride-2 layers (3x3 outputs) one product over the 8 copies instead of one per copy.
 #[test]
 fn prepared_pretrained_fa_encoder_gives_the_same_features() {
     use equi_nn::encoder::PretrainedFaEncoderConfig;
@@ -281,8 +282,9 @@ fn prepared_pretrained_fa_encoder_gives_the_same_features() {
     let prepared = enc.prepare();
     assert_eq!(prepared.output(), enc.output());
     let p = prepared.encode(x).unwrap().into_data().try_to_vec::<f32>().unwrap();
-    let differing = y.iter().zip(&p).filter(|(a, b)| a.to_bits() != b.to_bits()).count();
-    assert_eq!(differing, 0, "of {} features", y.len());
+    let scale = y.iter().fold(0f32, |m, v| m.max(v.abs()));
+    let err = y.iter().zip(&p).fold(0f32, |m, (a, b)| m.max((a - b).abs()));
+    assert!(err <= 1e-5 * scale, "{err:.2e} of features up to {scale:.2e}");
     let e = prepared.encode(Tensor::zeros([1, 3, 84, 84], &d)).unwrap_err();
     assert!(e.to_string().contains("expected [batch, 3, 76, 76]"), "{e}");
 }

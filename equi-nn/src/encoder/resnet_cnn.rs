@@ -149,8 +149,8 @@ mod tests {
     use super::*;
     use burn::tensor::Distribution;
 
-    /// The prepared encoder gives the encoder's bits (the same kernels on the same filters)
-    /// and checks its input as the encoder does.
+    /// The prepared encoder gives the encoder's features within f32 rounding and checks its
+    /// input as the encoder does.
     #[test]
     fn prepared_encoder_gives_the_same_features() {
         let d = Device::flex();
@@ -161,8 +161,10 @@ mod tests {
         let prepared = enc.prepare();
         let (y, p) = (values(enc.encode(x.clone()).unwrap()), values(prepared.encode(x).unwrap()));
         assert_eq!(y.len(), 2 * 64);
-        let differing = y.iter().zip(&p).filter(|(a, b)| a.to_bits() != b.to_bits()).count();
-        assert_eq!(differing, 0, "of {} features", y.len());
+        // Its small layers are one product over the batch: the same sums, in another order.
+        let scale = y.iter().fold(0f32, |m, v| m.max(v.abs()));
+        let err = y.iter().zip(&p).fold(0f32, |m, (a, b)| m.max((a - b).abs()));
+        assert!(err <= 1e-5 * scale, "{err:.2e} of features up to {scale:.2e}");
         assert_eq!(prepared.output(), enc.output());
         let e = prepared.encode(Tensor::zeros([1, 1, 40, 40], &d)).unwrap_err().to_string();
         assert!(e.contains("PreparedCnnEncoder") && e.contains("expected [batch, 3, >= 32"), "{e}");

@@ -8,7 +8,13 @@
 //!   [`winograd::conv2d_with`], the same bits as the unprepared Winograd path;
 //! - a kernel that covers its whole unpadded input (output 1x1: the paper encoder's head) is
 //!   the product `x [B, C_in k_h k_w] x w^T [C_in k_h k_w, C_out] + b`: one read of the weights
-//!   instead of a transform four times their size.
+//!   instead of a transform four times their size;
+//! - other layers with outputs of fewer than [`FEW_OUTPUTS`] positions per image (ResNet-18's
+//!   last stride-2 layers under Frame Averaging: 3x3) are one product
+//!   `w [C_out, C_in k_h k_w] x cols^T` over the patches of every image, with the filters in
+//!   their own layout, while their patches stay under [`SMALL_PATCHES`] values: im2col's
+//!   product per image would read all the filters for a handful of columns, once per image.
+//!   With more positions im2col is faster (its patches are runs of NHWC values).
 //!
 //! Everything else, and every other backend, is [`forward_conv2d`].
 
@@ -17,6 +23,7 @@ use burn::backend::{backend_extension, Backend, Flex, TensorMetadata};
 use burn::nn::conv::Conv2d;
 use burn::tensor::ops::ConvOptions;
 use burn::tensor::{Shape, Tensor, TensorData};
+use rayon::prelude::*;
 
 use super::conv2d::options_of;
 use super::{forward_conv2d, plain_flex_f32, values_of, winograd};
@@ -51,11 +58,124 @@ pub trait PreparedConvBackend: Backend {
 
 impl PreparedConvBackend for Flex {}
 
+/// Output positions per image below which a layer that Winograd does not take is one product
+/// over the whole batch (the `frame_averaging` bench's layers: at 3x3 outputs 0.71 against
+/// 1.7 ms, at 5x5 0.59 against 0.53).
+pub const FEW_OUTPUTS: usize = 16;
+
+/// Patch values (batch x output positions x `C_in k_h k_w`) up to which that product runs
+/// (4 MiB).
+pub const SMALL_PATCHES: usize = 1 << 20;
+
+/// The flex operation of the batch-wide product (see the module docs).
+#[backend_extension(Flex)]
+pub trait PatchProductBackend: Backend {
+    /// `[B, C_in, H, W] -> [B, C_out, H', W']` for `w [C_out, C_in, k_h, k_w]` (row-major).
+    fn conv2d_patch_product(
+        x: FloatTensor<Self>,
+        w: &[f32],
+        ws: [usize; 4],
+        bias: Option<&[f32]>,
+        options: &ConvOptions<2>,
+    ) -> FloatTensor<Self> {
+        let xs = x.shape().dims::<4>();
+        let device = x.device();
+        let y = patch_product(&values_of::<Self>(&x), xs, w, ws, bias, options);
+        let [ho, wo] = super::tiled_conv::out_hw(xs, ws, options);
+        Self::float_from_data(TensorData::new(y, Shape::new([xs[0], ws[0], ho, wo])), &device)
+    }
+}
+
+impl PatchProductBackend for Flex {}
+
+/// `conv2d(x, w) + bias` as one product over the patches of every image: `cols [B H' W',
+/// C_in k_h k_w]` (in the filters' own order), `w x cols^T -> [C_out, B H' W']`, then each
+/// image's block moved to `[B, C_out, H', W']`.
+fn patch_product(
+    x: &[f32],
+    xs: [usize; 4],
+    w: &[f32],
+    ws: [usize; 4],
+    bias: Option<&[f32]>,
+    options: &ConvOptions<2>,
+) -> Vec<f32> {
+    let [batch, c_in, h, wd] = xs;
+    let [c_out, _, kh, kw] = ws;
+    let [ho, wo] = super::tiled_conv::out_hw(xs, ws, options);
+    let (s, d) = (options.stride, options.dilation);
+    let p = [options.padding[0].0 as isize, options.padding[1].0 as isize];
+    let (spatial, k) = (ho * wo, c_in * kh * kw);
+    let n = batch * spatial;
+    let mut cols = vec![0f32; n * k];
+    cols.par_chunks_mut(k).enumerate().for_each(|(col, row)| {
+        let (b, q) = (col / spatial, col % spatial);
+        let (oy, ox) = (q / wo, q % wo);
+        for (c, taps) in row.chunks_exact_mut(kh * kw).enumerate() {
+            let plane = &x[(b * c_in + c) * h * wd..][..h * wd];
+            for i in 0..kh {
+                let iy = (oy * s[0] + i * d[0]) as isize - p[0];
+                if iy < 0 || iy >= h as isize {
+                    continue;
+                }
+                for j in 0..kw {
+                    let ix = (ox * s[1] + j * d[1]) as isize - p[1];
+                    if ix >= 0 && ix < wd as isize {
+                        taps[i * kw + j] = plane[iy as usize * wd + ix as usize];
+                    }
+                }
+            }
+        }
+    });
+    let mut product = vec![0f32; c_out * n];
+    let parallelism = if c_out * n * k >= 192 * 192 * 192 {
+        gemm::Parallelism::Rayon(0)
+    } else {
+        gemm::Parallelism::None
+    };
+    // SAFETY: `w` holds C_out x k values (row stride k), `cols` n x k (read as its transpose:
+    // row stride 1, column stride k), `product` C_out x n (row stride n), nothing else shared.
+    unsafe {
+        gemm::gemm(
+            c_out,
+            n,
+            k,
+            product.as_mut_ptr(),
+            1,
+            n as isize,
+            false,
+            w.as_ptr(),
+            1,
+            k as isize,
+            cols.as_ptr(),
+            k as isize,
+            1,
+            0.0,
+            1.0,
+            false,
+            false,
+            false,
+            parallelism,
+        );
+    }
+    let mut out = vec![0f32; batch * c_out * spatial];
+    out.par_chunks_mut(c_out * spatial).enumerate().for_each(|(b, image)| {
+        for (o, plane) in image.chunks_exact_mut(spatial).enumerate() {
+            let add = bias.map_or(0.0, |bias| bias[o]);
+            for (v, &y) in plane.iter_mut().zip(&product[o * n + b * spatial..][..spatial]) {
+                *v = y + add;
+            }
+        }
+    });
+    out
+}
+
 /// `conv`'s forward with its weights laid out once (see the module docs).
 #[derive(Debug)]
 pub struct PreparedConv2d<'a> {
     conv: &'a Conv2d,
     winograd: Option<WinogradLayer>,
+    /// The filters and bias on the host, for the batch-wide patch product.
+    host: Option<(Vec<f32>, Option<Vec<f32>>)>,
 }
 
 /// An f32 flex tensor's values (`None` elsewhere).
@@ -81,7 +201,12 @@ impl<'a> PreparedConv2d<'a> {
                     options,
                 })
             });
-        Self { conv, winograd }
+        let host = match (&winograd, options_of(conv)) {
+            (None, Some(_)) => flex_f32(conv.weight.val())
+                .map(|w| (w, conv.bias.as_ref().and_then(|b| flex_f32(b.val())))),
+            _ => None,
+        };
+        Self { conv, winograd, host }
     }
 
     /// `[B, C_in, H, W] -> [B, C_out, H', W']`, the function of `conv.forward`.
@@ -113,6 +238,22 @@ impl<'a> PreparedConv2d<'a> {
                 None => y,
             };
             return y.reshape([b, c_out, 1, 1]);
+        }
+        if let Some((w, bias)) = &self.host {
+            let patches = xs[0] * ho * wo * ws[1] * ws[2] * ws[3];
+            let symmetric = options.padding.iter().all(|&(a, b)| a == b);
+            let few = ho * wo < FEW_OUTPUTS && patches <= SMALL_PATCHES;
+            if options.groups == 1 && symmetric && few {
+                return Tensor::from_dispatch(
+                    <burn::backend::Dispatch as PatchProductBackend>::conv2d_patch_product(
+                        x.into_dispatch(),
+                        w,
+                        ws,
+                        bias.as_deref(),
+                        &options,
+                    ),
+                );
+            }
         }
         forward_conv2d(self.conv, x)
     }
@@ -153,24 +294,33 @@ mod tests {
         t.into_data().try_to_vec::<f32>().unwrap()
     }
 
-    /// The prepared forward against `forward_conv2d`: the same bits where Winograd runs (its
-    /// code, its filters), within f32 rounding where the product replaces it.
+    /// The prepared forward against `forward_conv2d`: the same bits where Winograd or im2col
+    /// runs (their code, their filters), within f32 rounding where a product over the batch
+    /// replaces them.
     #[test]
     fn computes_the_layers_forward() {
         let device = Device::flex();
-        // (input, output channels, kernel, padding): Winograd (72 and 9 px, the paper's widths),
-        // a 1x1 output (the paper's head, 3x3 on 3x3 unpadded), a 3x3 output (Winograd on two
-        // partial tiles), the stem's 5x5 (forward_conv2d) and a 1x1 shortcut.
+        // (input, output channels, kernel, stride, padding): Winograd (72 and 9 px, the paper's
+        // widths), a 1x1 output (the paper's head, 3x3 on 3x3 unpadded), a 3x3 output (Winograd
+        // on two partial tiles), a 5x5 stem and a 1x1 shortcut (im2col), ResNet-18's last
+        // stride-2 3x3 and 1x1 layers under Frame Averaging and a padded 3x3 output (one
+        // product over the batch), its 10x10 stride-2 shortcut and a 7x6 output (im2col).
         let cases = [
-            ([1, 64, 12, 12], 64, 3, 1),
-            ([2, 128, 9, 9], 64, 3, 1),
-            ([1, 96, 3, 3], 80, 3, 0),
-            ([3, 64, 5, 5], 64, 3, 0),
-            ([1, 3, 16, 16], 16, 5, 0),
-            ([1, 64, 9, 9], 128, 1, 0),
+            ([1, 64, 12, 12], 64, 3, 1, 1),
+            ([2, 128, 9, 9], 64, 3, 1, 1),
+            ([1, 96, 3, 3], 80, 3, 1, 0),
+            ([3, 64, 5, 5], 64, 3, 1, 0),
+            ([1, 3, 16, 16], 16, 5, 1, 0),
+            ([1, 64, 9, 9], 128, 1, 1, 0),
+            ([8, 256, 5, 5], 512, 3, 2, 1),
+            ([8, 256, 5, 5], 512, 1, 2, 0),
+            ([2, 5, 5, 6], 7, 3, 2, 1),
+            ([8, 64, 19, 19], 128, 1, 2, 0),
+            ([3, 5, 11, 10], 7, 3, 2, 2),
         ];
-        for (xs, c_out, k, p) in cases {
+        for (xs, c_out, k, st, p) in cases {
             let conv = Conv2dConfig::new([xs[1], c_out], [k, k])
+                .with_stride([st, st])
                 .with_padding(PaddingConfig2d::Explicit(p, p, p, p))
                 .init(&device);
             let x = values(xs, 7, 1.0, &device);
@@ -178,14 +328,16 @@ mod tests {
             let prepared = PreparedConv2d::new(&conv);
             let got = host(prepared.forward(x));
             assert_eq!(got.len(), expected.len(), "{xs:?} k{k}");
+            let winograd = k == 3 && st == 1 && xs[1] >= 64 && c_out >= 64;
+            let [ho, wo] = [xs[2], xs[3]].map(|n| (n + 2 * p - k) / st + 1);
             let whole = [xs[2], xs[3]] == [k, k] && p == 0;
-            if whole {
-                let e = max_rel(&got, &expected);
-                assert!(e < 1e-5, "{xs:?} k{k}: {e:.2e}");
+            if !whole && (winograd || ho * wo >= FEW_OUTPUTS) {
+                assert_eq!(differing_bits(&got, &expected), 0, "{xs:?} k{k} s{st} p{p}");
             } else {
-                assert_eq!(differing_bits(&got, &expected), 0, "{xs:?} k{k} p{p}");
+                let e = max_rel(&got, &expected);
+                assert!(e < 1e-5, "{xs:?} k{k} s{st} p{p}: {e:.2e}");
             }
-            assert_eq!(prepared.winograd.is_some(), k == 3 && xs[1] >= 64 && c_out >= 64);
+            assert_eq!(prepared.winograd.is_some(), winograd);
         }
     }
 

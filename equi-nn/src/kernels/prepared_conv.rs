@@ -127,36 +127,8 @@ fn patch_product(
         }
     });
     let mut product = vec![0f32; c_out * n];
-    let parallelism = if c_out * n * k >= 192 * 192 * 192 {
-        gemm::Parallelism::Rayon(0)
-    } else {
-        gemm::Parallelism::None
-    };
-    // SAFETY: `w` holds C_out x k values (row stride k), `cols` n x k (read as its transpose:
-    // row stride 1, column stride k), `product` C_out x n (row stride n), nothing else shared.
-    unsafe {
-        gemm::gemm(
-            c_out,
-            n,
-            k,
-            product.as_mut_ptr(),
-            1,
-            n as isize,
-            false,
-            w.as_ptr(),
-            1,
-            k as isize,
-            cols.as_ptr(),
-            k as isize,
-            1,
-            0.0,
-            1.0,
-            false,
-            false,
-            false,
-            parallelism,
-        );
-    }
+    // SAFETY: `product` holds C_out rows of n values, n apart, and nothing else uses it.
+    unsafe { super::tiled_conv::gemm(w, &cols, c_out, k, n, product.as_mut_ptr(), n) };
     let mut out = vec![0f32; batch * c_out * spatial];
     out.par_chunks_mut(c_out * spatial).enumerate().for_each(|(b, image)| {
         for (o, plane) in image.chunks_exact_mut(spatial).enumerate() {

@@ -170,7 +170,15 @@ fn to_nhwc(x: &[f32], c: usize, q: usize) -> Vec<f32> {
 ///
 /// # Safety
 /// `c` points at `m` rows of `n` writable values, `c_rs` apart, that nothing else accesses.
-unsafe fn gemm(a: &[f32], b: &[f32], m: usize, k: usize, n: usize, c: *mut f32, c_rs: usize) {
+pub(crate) unsafe fn gemm(
+    a: &[f32],
+    b: &[f32],
+    m: usize,
+    k: usize,
+    n: usize,
+    c: *mut f32,
+    c_rs: usize,
+) {
     let parallelism = if m * n * k >= 192 * 192 * 192 {
         gemm::Parallelism::Rayon(0)
     } else {

@@ -119,26 +119,36 @@ pub fn offline_action_error(
     Ok((err / count as f64, stay / count as f64))
 }
 
-/// Reads `metrics.jsonl`: `(step, loss)` per line.
-pub fn read_losses(path: &Path) -> Result<Vec<(usize, f64)>> {
+/// One optimisation step of `metrics.jsonl`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StepRecord {
+    pub step: usize,
+    pub loss: f64,
+    /// Wall seconds of the step.
+    pub seconds: f64,
+}
+
+/// Reads `metrics.jsonl` in step order, one record per step: a step that a resumed run did
+/// again (after its last checkpoint) keeps the record written last.
+pub fn read_metrics(path: &Path) -> Result<Vec<StepRecord>> {
     let text =
         std::fs::read_to_string(path).map_err(|source| Error::Io { path: path.into(), source })?;
-    text.lines()
-        .enumerate()
-        .map(|(i, l)| {
-            let v: serde_json::Value = serde_json::from_str(l).map_err(|e| Error::Dataset {
-                path: path.into(),
-                reason: format!("line {}: {e}", i + 1),
-            })?;
-            match (v["step"].as_u64(), v["loss"].as_f64()) {
-                (Some(s), Some(x)) => Ok((s as usize, x)),
-                _ => Err(Error::Dataset {
-                    path: path.into(),
-                    reason: format!("line {}: no step/loss", i + 1),
-                }),
+    let mut steps = std::collections::BTreeMap::new();
+    for (i, l) in text.lines().enumerate() {
+        let bad = |reason: String| Error::Dataset {
+            path: path.into(),
+            reason: format!("line {}: {reason}", i + 1),
+        };
+        let v: serde_json::Value = serde_json::from_str(l).map_err(|e| bad(e.to_string()))?;
+        match (v["step"].as_u64(), v["loss"].as_f64(), v["seconds"].as_f64()) {
+            (Some(s), Some(loss), Some(seconds)) => {
+                let step = s as usize;
+                steps.insert(step, StepRecord { step, loss, seconds });
             }
-        })
-        .collect()
+            _ => return Err(bad("no step/loss/seconds".into())),
+        }
+    }
+    Ok(steps.into_values().collect())
 }
 
 fn append_eval(dir: &Path, point: &EvalPoint) -> Result<()> {
@@ -255,8 +265,8 @@ pub fn run(
         (false, true) => ("train", train_set.clone()),
     };
     let episodes = config.eval_episodes;
-    let on_eval = |step, policy: &Policy, _: &Path| {
-        if !builtin || step == config.steps {
+    let on_eval = |step, policy: &Policy| {
+        if !builtin || step == config.steps || read_evals(dir).iter().any(|e| e.step == step) {
             return Ok(());
         }
         let r = evaluate(policy, config, episodes, false, &bar(progress, 0, "evaluate"), &device)?;
@@ -295,11 +305,11 @@ pub fn run(
     let offline =
         (offline_action_error(&trained.policy, config, &offline_set, &device)?, offline_split);
     let latency = chunk_latency(&trained.policy, config, 5, &device)?;
-    let losses = read_losses(&dir.join("metrics.jsonl"))?;
+    let metrics = read_metrics(&dir.join("metrics.jsonl"))?;
     let summary = summarise(
         config,
         dir,
-        &losses,
+        &metrics,
         &trained,
         &rollouts,
         generate_seconds,
@@ -307,7 +317,7 @@ pub fn run(
         latency,
         wall.elapsed().as_secs_f64(),
     )?;
-    write_report(dir, &losses, &summary, &rollouts, config, offline)?;
+    write_report(dir, &metrics, &summary, &rollouts, config, offline)?;
     Ok(summary)
 }
 
@@ -315,7 +325,7 @@ pub fn run(
 fn summarise(
     config: &RunConfig,
     dir: &Path,
-    losses: &[(usize, f64)],
+    metrics: &[StepRecord],
     trained: &Trained,
     r: &Rollouts,
     generate_seconds: f64,
@@ -323,8 +333,8 @@ fn summarise(
     latency: f64,
     wall: f64,
 ) -> Result<Summary> {
-    let tail = &losses[losses.len().saturating_sub(50)..];
-    let final_loss = tail.iter().map(|l| l.1).sum::<f64>() / tail.len().max(1) as f64;
+    let tail = &metrics[metrics.len().saturating_sub(50)..];
+    let final_loss = tail.iter().map(|m| m.loss).sum::<f64>() / tail.len().max(1) as f64;
     let ok: Vec<usize> =
         r.lengths.iter().zip(&r.successes).filter(|(_, &s)| s).map(|(&l, _)| l).collect();
     let calls = r.calls.len().max(1) as f64;
@@ -348,7 +358,7 @@ fn summarise(
         train_steps: trained.steps,
         final_loss,
         generate_seconds,
-        train_seconds: trained.seconds,
+        train_seconds: metrics.iter().filter(|m| m.step <= trained.steps).map(|m| m.seconds).sum(),
         eval_seconds,
         chunk_latency_seconds: latency,
         batched_call_seconds: r.calls.iter().map(|c| c.1).sum::<f64>() / calls,
@@ -364,7 +374,7 @@ fn summarise(
 /// success.png and rollout.gif.
 pub fn write_report(
     dir: &Path,
-    losses: &[(usize, f64)],
+    metrics: &[StepRecord],
     s: &Summary,
     r: &Rollouts,
     config: &RunConfig,
@@ -384,13 +394,13 @@ pub fn write_report(
         "\nOffline: mean position error of the first executed action on the {split} demos: {e:.4} m (staying put: {stay:.4} m)\n"
     ));
     write_atomic(&dir.join("summary.md"), md.as_bytes())?;
-    let window = 25.max(losses.len() / 100);
-    let smooth: Vec<(f64, f64)> = losses
+    let window = 25.max(metrics.len() / 100);
+    let smooth: Vec<(f64, f64)> = metrics
         .chunks(window)
         .map(|c| {
             (
-                c.iter().map(|p| p.0 as f64).sum::<f64>() / c.len() as f64,
-                c.iter().map(|p| p.1).sum::<f64>() / c.len() as f64,
+                c.iter().map(|m| m.step as f64).sum::<f64>() / c.len() as f64,
+                c.iter().map(|m| m.loss).sum::<f64>() / c.len() as f64,
             )
         })
         .collect();
@@ -470,7 +480,22 @@ pub fn resolve_checkpoint(path: &Path) -> Result<PathBuf> {
 
 #[cfg(test)]
 mod tests {
-    use super::stalled;
+    use super::{read_metrics, stalled, StepRecord};
+
+    #[test]
+    fn metrics_keep_the_last_record_of_a_step_done_again_after_a_resume() {
+        let path = std::env::temp_dir().join(format!("equi-metrics-{}.jsonl", std::process::id()));
+        let line =
+            |s: usize, l: f64| format!("{{\"step\": {s}, \"loss\": {l}, \"seconds\": 0.5}}\n");
+        let text = [line(1, 1.0), line(2, 2.0), line(3, 3.0), line(2, 4.0), line(3, 5.0)].concat();
+        std::fs::write(&path, text).unwrap();
+        let r = |step, loss| StepRecord { step, loss, seconds: 0.5 };
+        assert_eq!(read_metrics(&path).unwrap(), [r(1, 1.0), r(2, 4.0), r(3, 5.0)]);
+        std::fs::write(&path, format!("{}{{\"step\": 2, \"loss\": 1.0}}\n", line(1, 1.0))).unwrap();
+        let e = read_metrics(&path).unwrap_err().to_string();
+        std::fs::remove_file(&path).unwrap();
+        assert!(e.contains("line 2") && e.contains("seconds"), "{e}");
+    }
 
     #[test]
     fn training_stalls_after_patience_evaluations_without_a_new_best() {

@@ -15,7 +15,7 @@ use clap::ValueEnum;
 
 use crate::config::{ActionKind, EncoderKind, ObservationKind, RunConfig};
 use crate::error::{Error, Result};
-use crate::pipeline::{check_dir, run};
+use crate::pipeline::{check_dir, read_metrics, run};
 use crate::report::plot::{bar_chart, Bar};
 use crate::report::summary::Summary;
 use crate::report::write_atomic;
@@ -165,7 +165,9 @@ struct Cell {
     /// `(step, success %)` of every evaluation.
     evals: Vec<(usize, f64)>,
     steps: usize,
-    wall_seconds: f64,
+    /// Steps times the median step time, in minutes: the cell's training time without the
+    /// pauses and resumes that its wall time may hold (`None` without its `metrics.jsonl`).
+    train_minutes: Option<f64>,
 }
 
 fn read_cell(path: &Path) -> Option<Cell> {
@@ -176,7 +178,12 @@ fn read_cell(path: &Path) -> Option<Cell> {
         .map(|e| (e.step, 100.0 * e.successes as f64 / e.episodes.max(1) as f64))
         .collect();
     let best = evals.iter().map(|e| e.1).fold(100.0 * s.success_rate, f64::max);
-    Some(Cell { best, evals, steps: s.train_steps, wall_seconds: s.wall_seconds })
+    let train_minutes = read_metrics(&path.with_file_name("metrics.jsonl")).ok().map(|m| {
+        let mut secs: Vec<f64> = m.iter().map(|r| r.seconds).collect();
+        secs.sort_by(f64::total_cmp);
+        s.train_steps as f64 * secs.get(secs.len() / 2).copied().unwrap_or(0.0) / 60.0
+    });
+    Some(Cell { best, evals, steps: s.train_steps, train_minutes })
 }
 
 /// Mean and standard error of the mean.
@@ -223,8 +230,10 @@ fn write_sweep_table(
     let mut md = format!(
         "# Sweep: {} ({} demos, {stop}, {} episodes per evaluation every {} steps)\n\n\
          Best: each seed's best evaluation, as the paper reports the best of its evaluations. \
+         Training per cell: steps times the median step time (evaluations, pauses and resumes \
+         excluded). \
          {paper_note}\n\n\
-         | method | seeds done | best success (mean +- s.e.) | success at step {} | per seed (best) | steps (mean) | wall per cell (min) | paper |\n\
+         | method | seeds done | best success (mean +- s.e.) | success at step {} | per seed (best) | steps (mean) | training per cell (min) | paper |\n\
          |---|---|---|---|---|---|---|---|\n",
         base.task,
         base.demos,
@@ -248,12 +257,15 @@ fn write_sweep_table(
         };
         let per: Vec<String> = best.iter().map(|r| format!("{r:.0}")).collect();
         let n = cells.len().max(1) as f64;
-        let (steps, wall) = match cells.len() {
-            0 => ("-".to_string(), "-".to_string()),
-            _ => (
-                format!("{:.0}", cells.iter().map(|c| c.steps as f64).sum::<f64>() / n),
-                format!("{:.1}", cells.iter().map(|c| c.wall_seconds).sum::<f64>() / n / 60.0),
-            ),
+        let timed: Vec<f64> = cells.iter().filter_map(|c| c.train_minutes).collect();
+        let steps = match cells.len() {
+            0 => "-".to_string(),
+            _ => format!("{:.0}", cells.iter().map(|c| c.steps as f64).sum::<f64>() / n),
+        };
+        let minutes = match timed.len() {
+            0 => "-".to_string(),
+            k if k == cells.len() => format!("{:.1}", timed.iter().sum::<f64>() / k as f64),
+            k => format!("{:.1} ({k} of {})", timed.iter().sum::<f64>() / k as f64, cells.len()),
         };
         let paper = match (paper_success(c), c.encoder) {
             (Some(p), EncoderKind::PretrainFa) => format!("{p:.1} (pretrained; ours random init)"),
@@ -261,7 +273,7 @@ fn write_sweep_table(
             (None, _) => "-".into(),
         };
         md.push_str(&format!(
-            "| {} | {}/{seeds} | {} | {} | {} | {steps} | {wall} | {paper} |\n",
+            "| {} | {}/{seeds} | {} | {} | {} | {steps} | {minutes} | {paper} |\n",
             c.method(),
             cells.len(),
             cell(&best),

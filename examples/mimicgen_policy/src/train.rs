@@ -2,8 +2,7 @@
 //! closed-loop evaluations of the EMA policy at fixed steps; every evaluation point is also a
 //! checkpoint (its directory holds `config.json`, so it rebuilds its policy alone).
 
-use std::path::{Path, PathBuf};
-use std::time::Instant;
+use std::path::Path;
 
 use burn::module::Module;
 use burn::tensor::Device;
@@ -51,24 +50,21 @@ pub fn eval_steps(config: &RunConfig) -> Vec<usize> {
 pub struct Trained {
     /// The EMA policy (on the non-autodiff device).
     pub policy: Policy,
-    /// Seconds spent optimising (evaluations excluded).
-    pub seconds: f64,
     /// Optimisation steps done (fewer than the configured steps after an early stop).
     pub steps: usize,
-    /// The last checkpoint.
-    pub checkpoint: PathBuf,
 }
 
 /// Trains on `trajectories` in `dir` (metrics.jsonl, `step-N/` checkpoints), resuming from
-/// `dir`'s latest checkpoint when there is one; `on_eval(step, ema_policy, checkpoint)` runs at
-/// each of [`eval_steps`] not yet reached; training ends early where `stop()` says so before a
+/// `dir`'s latest checkpoint when there is one; `on_eval(step, ema_policy)` runs at
+/// each of [`eval_steps`] not yet reached, and again at the step a resume starts from (so it
+/// must skip a step it has done before); training ends early where `stop()` says so before a
 /// segment (it is asked after a resume too, so an early stop survives an interruption).
 pub fn train(
     config: &RunConfig,
     trajectories: Vec<Trajectory>,
     dir: &Path,
     progress: bool,
-    mut on_eval: impl FnMut(usize, &Policy, &Path) -> Result<()>,
+    mut on_eval: impl FnMut(usize, &Policy) -> Result<()>,
     stop: impl Fn() -> bool,
 ) -> Result<Trained> {
     let device: Device = config.device.device();
@@ -89,9 +85,11 @@ pub fn train(
         .with_data_parallel(config.data_parallel);
     if dir.join("latest").is_file() {
         trainer = trainer.resume()?;
+        // An interruption between a checkpoint and its evaluation leaves the evaluation to do.
+        if eval_steps(config).contains(&trainer.step) {
+            on_eval(trainer.step, &trainer.ema.model)?;
+        }
     }
-    let mut seconds = 0.0;
-    let mut checkpoint = dir.join("latest");
     for step in eval_steps(config) {
         if trainer.step >= step {
             continue;
@@ -99,14 +97,12 @@ pub fn train(
         if stop() {
             break;
         }
-        let start = Instant::now();
         trainer.train(&mut batches, step)?;
-        seconds += start.elapsed().as_secs_f64();
-        checkpoint = trainer.save()?;
+        let checkpoint = trainer.save()?;
         config.save(&checkpoint.join("config.json"))?;
-        on_eval(step, &trainer.ema.model, &checkpoint)?;
+        on_eval(step, &trainer.ema.model)?;
     }
-    Ok(Trained { steps: trainer.step, policy: trainer.ema.model, seconds, checkpoint })
+    Ok(Trained { steps: trainer.step, policy: trainer.ema.model })
 }
 
 /// Loads the EMA policy of a checkpoint directory (`step-N/` with `config.json` and

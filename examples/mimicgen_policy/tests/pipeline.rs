@@ -303,6 +303,16 @@ fn patience_waits_for_the_first_success_and_a_rerun_trains_no_more() {
     assert_eq!(steps_and_evals(), (8, vec![2, 4, 6, 8], 0));
     let metrics = std::fs::read_to_string(dir.join("metrics.jsonl")).unwrap();
     assert_eq!(metrics.lines().count(), 8, "no step after the end");
+    // Interrupted between the step-4 checkpoint and its evaluation: the resume evaluates step
+    // 4 before it trains on.
+    let evals = std::fs::read_to_string(dir.join("evals.jsonl")).unwrap();
+    let first = evals.lines().next().unwrap();
+    assert!(first.contains("\"step\":2"), "{first}");
+    std::fs::write(dir.join("evals.jsonl"), format!("{first}\n")).unwrap();
+    std::fs::write(dir.join("latest"), "step-00000004").unwrap();
+    let o = bin(&args);
+    assert!(o.status.success(), "resume failed: {}", stderr(&o));
+    assert_eq!(steps_and_evals(), (8, vec![2, 4, 6, 8], 0));
     let _ = std::fs::remove_dir_all(&dir);
 }
 

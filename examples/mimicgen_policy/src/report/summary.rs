@@ -237,7 +237,8 @@ pub struct Summary {
     pub final_loss: f64,
     /// Seconds generating demonstrations.
     pub generate_seconds: f64,
-    /// Seconds of training (evaluations excluded).
+    /// Seconds of the optimisation steps, summed over every segment of a resumed run
+    /// (evaluations and checkpoints excluded).
     pub train_seconds: f64,
     /// Seconds of the final evaluation.
     pub eval_seconds: f64,
@@ -253,7 +254,7 @@ pub struct Summary {
     /// as "no turn" (absent in reports written before it was counted).
     #[serde(default)]
     pub repaired_rotations: usize,
-    /// Wall time of the whole command.
+    /// Wall time of the command that finished the run (for a resumed run, its last segment).
     pub wall_seconds: f64,
     /// The demonstration file trained on, for runs on a robomimic/MimicGen file (no
     /// closed-loop evaluation runs then: its simulator is not built in).

@@ -212,6 +212,7 @@ mod tests {
     fn waiting_jobs_share_one_call_and_keep_their_own_noise() {
         let config = RunConfig::preset(Preset::Cpu);
         let device = Device::flex();
+        device.seed(5);
         let policy = crate::policy::untrained(&config, &device).unwrap();
         let env = |seed| Env::new(config.env(), seed).observe();
         let histories: Vec<VecDeque<Observation>> =
@@ -234,8 +235,10 @@ mod tests {
                 infer(&policy, w, &config, &[&histories[i]], &[10 + i as u64], &device)
             })
             .unwrap();
+            // Over the untrained weights of 16 unseeded runs the rounding reached 2.2e-5 (actions
+            // up to 3 in size); another job's noise moves them by 0.1 or more.
             for (a, b) in chunk.actions.iter().zip(&alone[0]) {
-                assert!((a - b).abs() <= 1e-5, "job {i}: {a} batched, {b} alone");
+                assert!((a - b).abs() <= 2e-5 * (1.0 + b.abs()), "job {i}: {a} batched, {b} alone");
             }
         }
     }

@@ -1,12 +1,13 @@
 //! The 3x3 convolution kernels side by side on the layers they serve: Winograd F(2x2, 3x3)
 //! (its filters transformed per call, or once as a prepared layer does) against the im2col
-//! path, on the paper encoder's blocks at batch 1 (76 px input: 72, 36, 18
-//! and 9 px maps of 64-512 channels) and at batch 64, the FA8 ResNet-18's stride-1 blocks (8
-//! rotated 76 px images) and the CPU preset's at batch 16 (40 px input).
+//! path, and the filter gradient both ways, on the paper encoder's blocks at batch 1 (76 px
+//! input: 72, 36, 18 and 9 px maps of 64-512 channels) and at batch 64, the FA8 ResNet-18's
+//! stride-1 blocks (8 rotated 76 px images, and 512 in a training batch of 64) and the CPU
+//! preset's at batch 16 (40 px input).
 
 use burn::tensor::ops::ConvOptions;
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
-use equi_nn::kernels::{tiled_conv, winograd};
+use equi_nn::kernels::{tiled_conv, weight_grad, winograd};
 
 fn values(n: usize, seed: u64) -> Vec<f32> {
     let mut s = seed.wrapping_mul(6364136223846793005).wrapping_add(1);
@@ -27,10 +28,13 @@ fn bench(c: &mut Criterion) {
         ("paper_b1_18px_256ch", [1, 256, 18, 18], 256),
         ("paper_b1_9px_512ch", [1, 512, 9, 9], 512),
         ("paper_b64_72px_64ch", [64, 64, 72, 72], 64),
+        ("paper_b64_9px_512ch", [64, 512, 9, 9], 512),
         ("fa8_19px_64ch", [8, 64, 19, 19], 64),
         ("fa8_10px_128ch", [8, 128, 10, 10], 128),
         ("fa8_5px_256ch", [8, 256, 5, 5], 256),
         ("fa8_3px_512ch", [8, 512, 3, 3], 512),
+        ("fa8_b64_5px_256ch", [512, 256, 5, 5], 256),
+        ("fa8_b64_3px_512ch", [512, 512, 3, 3], 512),
         ("cpu_b16_36px_32ch", [16, 32, 36, 36], 32),
         ("cpu_b16_9px_128ch", [16, 128, 9, 9], 128),
     ];
@@ -52,6 +56,14 @@ fn bench(c: &mut Criterion) {
         });
         g.bench_with_input(BenchmarkId::new("im2col", name), &(), |b, _| {
             b.iter(|| tiled_conv::conv2d(&x, xs, &w, ws, None, &options))
+        });
+        let dy = values(xs[0] * c_out * xs[2] * xs[3], 3);
+        let dys = [xs[0], c_out, xs[2], xs[3]];
+        g.bench_with_input(BenchmarkId::new("weight_grad_im2col", name), &(), |b, _| {
+            b.iter(|| weight_grad::conv2d_weight_grad(&x, xs, &dy, dys, ws, &options))
+        });
+        g.bench_with_input(BenchmarkId::new("weight_grad_winograd", name), &(), |b, _| {
+            b.iter(|| winograd::conv2d_weight_grad(&x, xs, &dy, dys, &options))
         });
     }
     g.finish();

@@ -7,7 +7,8 @@
 //!   convolution with padding `k - 1 - p`, the filter flipped in space and its channels swapped;
 //! - weight gradient (one group): `dw = dy [C_out, n H'W'] x cols^T [n H'W', C_in k_h k_w]`, one
 //!   matrix product per chunk of `n` images over their im2col patches (on flex f32 built on the
-//!   host by [`weight_grad`](mod@weight_grad), without burn's permutes and copies).
+//!   host by [`weight_grad`](mod@weight_grad), without burn's permutes and copies), and on flex
+//!   f32 for most layers whose forward is Winograd's, [`winograd::conv2d_weight_grad`].
 //!
 //! Smaller layers and other cases keep burn's backward, computed as burn does. On flex f32 the
 //! forward convolutions (the layer's, the input gradient's, the swapped one of burn's weight
@@ -267,9 +268,10 @@ fn input_grad<B: Backend>(
     forward::<B>(grad, flipped, None, back)
 }
 
-/// `dw[o, c, i, j] = sum_{b, y, x} dy[b, o, y, x] x_pad[b, c, s y + d i, s x + d j]` as one matrix
-/// product per chunk of images ([`weight_grad`](mod@weight_grad)'s on flex f32); burn's backward
-/// for grouped convolutions and empty batches.
+/// `dw[o, c, i, j] = sum_{b, y, x} dy[b, o, y, x] x_pad[b, c, s y + d i, s x + d j]`: on flex
+/// f32 by Winograd's transforms where [`winograd::grad_applies`] ([`winograd::conv2d_weight_grad`]),
+/// otherwise one matrix product per chunk of images ([`weight_grad`](mod@weight_grad)); burn's
+/// backward for grouped convolutions and empty batches.
 fn weight_grad<B: Backend>(
     x: FloatTensor<B>,
     weight: FloatTensor<B>,
@@ -283,7 +285,11 @@ fn weight_grad<B: Backend>(
     if TypeId::of::<B>() == TypeId::of::<Flex>() && x.dtype() == DType::F32 {
         let (xs, ws, gs) = (x.shape().dims(), weight.shape().dims(), grad.shape().dims());
         let (xv, gv) = (values_of::<B>(&x), values_of::<B>(&grad));
-        let dw = weight_grad::conv2d_weight_grad(&xv, xs, &gv, gs, ws, &options);
+        let dw = if winograd::grad_applies(xs, ws, &options) {
+            winograd::conv2d_weight_grad(&xv, xs, &gv, gs, &options)
+        } else {
+            weight_grad::conv2d_weight_grad(&xv, xs, &gv, gs, ws, &options)
+        };
         return B::float_from_data(TensorData::new(dw, Shape::new(ws)), &x.device());
     }
     let [c_out, c_in, kh, kw] = weight.shape().dims();
@@ -451,6 +457,8 @@ mod tests {
             ([2, 3, 9, 9], [4, 3, 3, 3], 1, 0, 1, 1),
             // 16 x 5 x 5 x 100 x 100 = 4M patch values per image: one image per chunk.
             ([3, 16, 100, 100], [4, 16, 5, 5], 1, 2, 1, 1),
+            // Winograd's forward, input gradient and filter gradient on flex.
+            ([2, 64, 11, 10], [72, 64, 3, 3], 1, 1, 1, 1),
         ];
         let devices = [Device::flex().autodiff(), Device::ndarray().autodiff()];
         for device in devices {

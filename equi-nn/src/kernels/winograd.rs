@@ -10,13 +10,17 @@
 //!
 //! [`applies`] picks the layers: 3x3, stride and dilation 1, one group, the same padding (at
 //! most 2) on every side, and at least [`CHANNELS_FROM`] input and output channels. Below that,
-//! and for the other layers, the im2col path is as fast or faster.
+//! and for the other layers, the im2col path is as fast or faster. [`conv2d_weight_grad`] is
+//! the filter gradient of the same layers by the same transforms ([`grad_applies`] picks them).
 
 use burn::tensor::ops::ConvOptions;
 use rayon::prelude::*;
 use std::ops::Range;
 
 use super::Shared;
+
+mod weight_grad;
+pub use weight_grad::{conv2d_weight_grad, grad_applies};
 
 /// Input and output channels from which the products outweigh the transforms (below it, the
 /// CPU preset's 32-channel layer at batch 16 took 1.7x im2col's time in the `conv_kernels`

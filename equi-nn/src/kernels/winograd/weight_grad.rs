@@ -135,10 +135,15 @@ fn gradient_channel(
             let mut g = [[[0f32; L]; M]; M];
             for (i, gi) in g.iter_mut().enumerate().take(l.ho - y0) {
                 let line = &plane[(y0 + i) * l.wo..][..l.wo];
-                let mut seg = [0f32; L * M];
                 let from = &line[(t0 * M).min(l.wo)..];
-                let n = from.len().min(L * M);
-                seg[..n].copy_from_slice(&from[..n]);
+                let seg: [f32; L * M] = match from.get(..L * M) {
+                    Some(whole) => whole.try_into().expect("L M values"),
+                    None => {
+                        let mut seg = [0f32; L * M];
+                        seg[..from.len()].copy_from_slice(from);
+                        seg
+                    }
+                };
                 for (j, gij) in gi.iter_mut().enumerate() {
                     for (lane, v) in gij.iter_mut().enumerate() {
                         *v = seg[lane * M + j];

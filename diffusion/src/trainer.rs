@@ -382,8 +382,10 @@ impl<E: ImageEncoder + Module + ModuleDisplay> Trainer<E> {
             .map_err(|e| io_err(&format!("{}/latest", self.dir.display()), e))?;
         let ckpt = self.dir.join(latest.trim());
         let ctx = |what: &str| format!("resuming from {}: {what}", ckpt.display());
-        let saved = TrainerConfig::load(ckpt.join("trainer.json"))
+        let mut saved = TrainerConfig::load(ckpt.join("trainer.json"))
             .map_err(|e| io_err(&ctx("trainer.json"), e))?;
+        // Whether a progress bar shows is no part of the training.
+        saved.progress = self.config.progress;
         if saved.to_string() != self.config.to_string() {
             return Err(DiffusionError::Config {
                 what: ctx("trainer config"),

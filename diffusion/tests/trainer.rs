@@ -89,8 +89,9 @@ fn resume_reproduces_an_uninterrupted_run() {
     first.train(&mut Toy, 5).unwrap();
     let ckpt = first.save().unwrap();
     assert!(ckpt.join("model.bpk").is_file() && ckpt.join("optim.bpk").is_file());
-    // A freshly initialised trainer (other weights) restored from the checkpoint.
-    let mut resumed = Trainer::new(policy(&device), config(), device.clone(), root.join("b"))
+    // A freshly initialised trainer (other weights, a progress bar) restored from the checkpoint.
+    let shown = config().with_progress(true);
+    let mut resumed = Trainer::new(policy(&device), shown, device.clone(), root.join("b"))
         .unwrap()
         .resume()
         .unwrap();

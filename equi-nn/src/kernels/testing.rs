@@ -9,15 +9,19 @@ pub fn values<const D: usize>(
     scale: f32,
     device: &Device,
 ) -> Tensor<D> {
+    let v = host_values(shape.iter().product(), seed, scale);
+    Tensor::from_data(TensorData::new(v, shape), device)
+}
+
+/// [`values`] on the host: `n` of them.
+pub fn host_values(n: usize, seed: u64, scale: f32) -> Vec<f32> {
     let mut state = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-    let n: usize = shape.iter().product();
-    let v: Vec<f32> = (0..n)
+    (0..n)
         .map(|_| {
             state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
             scale * (2.0 * ((state >> 40) as f32 / (1u64 << 24) as f32) - 1.0)
         })
-        .collect();
-    Tensor::from_data(TensorData::new(v, shape), device)
+        .collect()
 }
 
 /// How many values of `a` differ from `b` in their bit pattern.

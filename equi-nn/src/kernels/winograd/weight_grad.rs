@@ -218,18 +218,8 @@ fn filter_grad(du: &[f32], c_out: usize, c_in: usize) -> Vec<f32> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::kernels::testing::max_rel;
+    use crate::kernels::testing::{host_values, max_rel};
     use crate::kernels::weight_grad as im2col;
-
-    fn values(n: usize, seed: u64) -> Vec<f32> {
-        let mut s = seed.wrapping_mul(6364136223846793005).wrapping_add(1);
-        (0..n)
-            .map(|_| {
-                s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-                (s >> 40) as f32 / (1u64 << 24) as f32 - 0.5
-            })
-            .collect()
-    }
 
     /// `dw` summed directly in f64.
     fn direct_f64(x: &[f32], xs: [usize; 4], dy: &[f32], c_out: usize, p: usize) -> Vec<f32> {
@@ -292,8 +282,8 @@ mod tests {
             let options = ConvOptions::new([1; 2], [p; 2], [1; 2], 1);
             let (ho, wo) = (xs[2] + 2 * p - 2, xs[3] + 2 * p - 2);
             let dys = [xs[0], c_out, ho, wo];
-            let x = values(xs.iter().product(), 1);
-            let dy = values(dys.iter().product(), 2);
+            let x = host_values(xs.iter().product(), 1, 0.5);
+            let dy = host_values(dys.iter().product(), 2, 0.5);
             let reference = direct_f64(&x, xs, &dy, c_out, p);
             let ours = conv2d_weight_grad(&x, xs, &dy, dys, &options);
             let theirs = im2col::conv2d_weight_grad(&x, xs, &dy, dys, ws, &options);

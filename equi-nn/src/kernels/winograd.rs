@@ -194,23 +194,13 @@ pub fn conv2d_with(
     bias: Option<&[f32]>,
     options: &ConvOptions<2>,
 ) -> Vec<f32> {
-    let [batch, c_in, h, wd] = x_shape;
+    let [batch, c_in, _, _] = x_shape;
     let (c_out, u) = (filters.c_out, &filters.u);
     assert_eq!(c_in, filters.c_in, "input channels against the filters'");
-    let p = options.padding[0].0;
-    let (ho, wo) = (h + 2 * p - 2, wd + 2 * p - 2);
-    let layer = Layer { c_in, c_out, h, w: wd, p, ho, wo, ty: ho.div_ceil(M), tx: wo.div_ceil(M) };
-    let mut out = vec![0f32; batch * c_out * ho * wo];
-    // Tile rows (over all images) per chunk, so that its V and Mt stay within the budget. Where
-    // V and Mt outweigh the filters, at least one chunk per thread: each then runs on one core,
-    // whose cache keeps what its transforms write and its products read (its steps' own
-    // parallel loops still take idle threads). Elsewhere each step is split over the threads.
+    let layer = Layer::new(x_shape, c_out, options.padding[0].0);
+    let mut out = vec![0f32; batch * c_out * layer.ho * layer.wo];
     let rows = batch * layer.ty;
-    let budget_rows = (BUDGET / (E * (c_in + c_out) * layer.tx)).clamp(1, rows);
-    let mut chunks = rows.div_ceil(budget_rows);
-    if rows * layer.tx * (c_in + c_out) > c_in * c_out {
-        chunks = chunks.max(rayon::current_num_threads()).min(rows);
-    }
+    let (chunks, _) = layer.chunks(rows, 1);
     let longest = rows.div_ceil(chunks) * layer.tx + L;
     let dst = Shared(out.as_mut_ptr());
     (0..chunks).into_par_iter().for_each_init(
@@ -251,6 +241,30 @@ struct Layer {
     wo: usize,
     ty: usize,
     tx: usize,
+}
+
+impl Layer {
+    /// The sizes of a layer with input `[B, C_in, H, W]`, `c_out` filters and padding `p`.
+    fn new([_, c_in, h, w]: [usize; 4], c_out: usize, p: usize) -> Self {
+        let (ho, wo) = (h + 2 * p - 2, w + 2 * p - 2);
+        Self { c_in, c_out, h, w, p, ho, wo, ty: ho.div_ceil(M), tx: wo.div_ceil(M) }
+    }
+
+    /// How many chunks `rows` tile rows (over all images) are cut into, each of at least
+    /// `min_rows` (but one) and with its V and Mt within the budget, and whether they run one
+    /// per core. Where V and Mt outweigh the filters, at least one chunk per thread: each then
+    /// runs on one core, whose cache keeps what its transforms write and its products read (its
+    /// steps' own parallel loops still take idle threads). Elsewhere each step is split over
+    /// the threads.
+    fn chunks(&self, rows: usize, min_rows: usize) -> (usize, bool) {
+        let per_chunk = (BUDGET / (E * (self.c_in + self.c_out) * self.tx)).max(min_rows);
+        let chunks = rows.div_ceil(per_chunk.clamp(1, rows));
+        let per_core = rows * self.tx * (self.c_in + self.c_out) > self.c_in * self.c_out;
+        match per_core {
+            true => (chunks.max(rayon::current_num_threads()).min(rows), true),
+            false => (chunks, false),
+        }
+    }
 }
 
 /// The input tiles of tile rows `rows` (row `r` is row `r % ty` of image `r / ty`) transformed

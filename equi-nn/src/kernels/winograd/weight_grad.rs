@@ -11,7 +11,7 @@ use burn::tensor::ops::ConvOptions;
 use rayon::prelude::*;
 use std::ops::Range;
 
-use super::{copy_lanes, input_tiles, sandwich, Layer, Shared, Strip, BUDGET, E, L, M, N};
+use super::{copy_lanes, input_tiles, sandwich, Layer, Shared, Strip, E, L, M, N};
 
 /// `A = (A^T)^T`: a 2x2 output block's gradient back to the 4x4 tile positions.
 const A: [[f32; M]; N] = [[1.0, 0.0], [1.0, 1.0], [1.0, -1.0], [0.0, -1.0]];
@@ -48,20 +48,12 @@ pub fn conv2d_weight_grad(
     assert_eq!([ho, wo], [h + 2 * p - 2, wd + 2 * p - 2], "gradient size against the output's");
     assert_eq!(x.len(), batch * c_in * h * wd, "input values against their shape");
     assert_eq!(dy.len(), batch * c_out * ho * wo, "gradient values against their shape");
-    let layer = Layer { c_in, c_out, h, w: wd, p, ho, wo, ty: ho.div_ceil(M), tx: wo.div_ceil(M) };
-    // The forward's chunks of tile rows, of at least MIN_TILES tiles. Where the tiles outweigh the filters, one part per
-    // thread, each summing its chunks into its own dU (on one core, like the forward's chunks);
-    // elsewhere one dU and each step split over the threads.
+    let layer = Layer::new(x_shape, c_out, p);
+    // The forward's chunks, of at least MIN_TILES tiles. One chunk per core: one part per
+    // thread, each summing its chunks into its own dU; else one dU, each step split.
     let rows = batch * layer.ty;
-    let budget_rows =
-        (BUDGET / (E * (c_in + c_out) * layer.tx)).max(MIN_TILES.div_ceil(layer.tx)).clamp(1, rows);
-    let mut chunks = rows.div_ceil(budget_rows);
-    let parts = if rows * layer.tx * (c_in + c_out) > c_in * c_out {
-        chunks = chunks.max(rayon::current_num_threads()).min(rows);
-        rayon::current_num_threads().min(chunks)
-    } else {
-        1
-    };
+    let (chunks, per_core) = layer.chunks(rows, MIN_TILES.div_ceil(layer.tx));
+    let parts = if per_core { rayon::current_num_threads().min(chunks) } else { 1 };
     let longest = (rows.div_ceil(chunks) * layer.tx + L) | 1;
     let partials: Vec<Vec<f32>> = (0..parts)
         .into_par_iter()

@@ -54,7 +54,7 @@ pub fn conv2d_weight_grad(
     let rows = batch * layer.ty;
     let (chunks, per_core) = layer.chunks(rows, MIN_TILES.div_ceil(layer.tx));
     let parts = if per_core { rayon::current_num_threads().min(chunks) } else { 1 };
-    let longest = (rows.div_ceil(chunks) * layer.tx + L) | 1;
+    let longest = strip(rows.div_ceil(chunks) * layer.tx).stride;
     let partials: Vec<Vec<f32>> = (0..parts)
         .into_par_iter()
         .map(|part| {
@@ -63,8 +63,7 @@ pub fn conv2d_weight_grad(
             let mut m = vec![0f32; c_out * E * longest];
             for k in part * chunks / parts..(part + 1) * chunks / parts {
                 let (r0, r1) = (k * rows / chunks, (k + 1) * rows / chunks);
-                let tiles = (r1 - r0) * layer.tx;
-                let strip = Strip { tiles, stride: (tiles + L) | 1 };
+                let strip = strip((r1 - r0) * layer.tx);
                 let (v, m) =
                     (&mut v[..c_in * E * strip.stride], &mut m[..c_out * E * strip.stride]);
                 input_tiles(x, &layer, r0..r1, strip, v);
@@ -80,6 +79,12 @@ pub fn conv2d_weight_grad(
         du.iter_mut().zip(&other).for_each(|(a, b)| *a += b);
     }
     filter_grad(&du, c_out, c_in)
+}
+
+/// The strip of `tiles` tiles, its stride odd: at a power of two (504 tiles + L) the 16 tile
+/// positions' rows fall on one cache set and gemm's packing of them took half of the time.
+fn strip(tiles: usize) -> Strip {
+    Strip { tiles, stride: (tiles + L) | 1 }
 }
 
 /// The output gradient's tiles of tile rows `rows` into `m`: `dM [C_out, E, stride]`,

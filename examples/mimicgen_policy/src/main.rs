@@ -257,6 +257,10 @@ struct Options {
     /// The equivariant encoder's nonlinearity (relu: the paper's).
     #[arg(long, value_enum)]
     equi_activation: Option<Activation>,
+    /// First-stage width of the ResNet-18 trunk of `cnn`, `pretrain` and `pretrain-fa`
+    /// (torchvision's and Diffusion Policy's: 64; the CPU preset's: 16).
+    #[arg(long)]
+    cnn_width: Option<usize>,
     /// Predicted steps per chunk.
     #[arg(long)]
     horizon: Option<usize>,
@@ -318,6 +322,7 @@ impl Options {
             equi_fields,
             equi_keypoints,
             equi_activation,
+            cnn_width,
             horizon,
             n_obs_steps,
             n_action_steps,
@@ -332,7 +337,7 @@ impl Options {
         }
         if self.pretrained.is_some() {
             c.pretrained = self.pretrained.clone();
-            c.cnn_width = 64;
+            c.cnn_width = self.cnn_width.unwrap_or(64);
         }
         if let Some(k) = self.task {
             c.task.kind = k;
@@ -654,6 +659,8 @@ mod tests {
             "2",
             "--equi-activation",
             "relu",
+            "--cnn-width",
+            "32",
             "--horizon",
             "12",
             "--n-obs-steps",
@@ -681,7 +688,7 @@ mod tests {
         assert_eq!((c.data_parallel, c.noise_samples), (3, 2));
         assert_eq!(c.down_dims, vec![8, 16]);
         assert_eq!((&c.equi_fields[..], c.equi_keypoints), (&[1, 2, 2, 3, 3, 4][..], 2));
-        assert_eq!(c.equi_activation, Activation::Relu);
+        assert_eq!((c.equi_activation, c.cnn_width), (Activation::Relu, 32));
         assert_eq!((c.horizon, c.n_obs_steps, c.n_action_steps, c.lr), (12, 2, 6, 5e-4));
         assert_eq!(c.prediction, PredictionKind::Sample);
         assert!(!c.zero_init_residual);
@@ -721,5 +728,20 @@ mod tests {
         let lr = |m, given| mimicgen_policy::sweep::method_config(&base, m, given).unwrap().lr;
         assert_eq!((lr("rel:cnn", None), lr("rel:equi", None)), (1e-4, 1e-3));
         assert_eq!((lr("rel:cnn", Some(5e-4)), lr("rel:equi-c4", Some(5e-4))), (5e-4, 5e-4));
+    }
+
+    #[test]
+    fn torchvision_weights_take_width_64_and_refuse_another() {
+        let config = |args: &[&str]| {
+            let cli = Cli::parse_from([&["mimicgen_policy", "train"], args].concat());
+            let Some(Command::Train(a)) = cli.command else { panic!("train expected") };
+            a.opts.config()
+        };
+        let weights = concat!(env!("CARGO_MANIFEST_DIR"), "/Cargo.toml"); // any existing file
+        let fa = ["--encoder", "pretrain-fa", "--pretrained", weights];
+        assert_eq!(config(&fa).unwrap().cnn_width, 64);
+        assert_eq!(config(&["--encoder", "cnn", "--cnn-width", "64"]).unwrap().cnn_width, 64);
+        let err = config(&[&fa[..], &["--cnn-width", "32"]].concat()).unwrap_err().to_string();
+        assert!(err.contains("width 64") && err.contains("32"), "{err}");
     }
 }

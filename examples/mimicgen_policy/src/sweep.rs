@@ -282,14 +282,29 @@ fn write_sweep_table(
         ));
         if !best.is_empty() {
             let (value, error) = mean_se(&best);
-            bars.push(Bar { label: c.method().replace("-in-hand", ""), value, error });
+            bars.push(Bar {
+                label: c.method().replace("-in-hand", ""),
+                value,
+                error,
+                reference: paper_success(c),
+                series: match c.actions {
+                    ActionKind::Rel => 0,
+                    ActionKind::Abs => 1,
+                    ActionKind::Delta => 2,
+                },
+            });
         }
     }
     write_atomic(&out.join("table.md"), md.as_bytes())?;
     if !bars.is_empty() {
         bar_chart(
             &out.join("success.png"),
-            &format!("{} best success (mean +- s.e.)", base.task),
+            &match bars.iter().any(|b| b.reference.is_some()) {
+                true => {
+                    format!("{} best success (mean +- s.e.; black line: the paper's)", base.task)
+                }
+                false => format!("{} best success (mean +- s.e.)", base.task),
+            },
             "success (%)",
             &bars,
         )?;

@@ -149,7 +149,7 @@ pub fn line_chart(
     Rgb { width: w as usize, height: h as usize, data: buf }.save_png(path)
 }
 
-/// One bar: label, value and error-bar half-width.
+/// One bar: label, value, error-bar half-width, and a reference value drawn over it.
 pub struct Bar {
     /// Axis label.
     pub label: String,
@@ -157,10 +157,19 @@ pub struct Bar {
     pub value: f64,
     /// Half-width of the error bar.
     pub error: f64,
+    /// A figure to compare with (e.g. a paper's), drawn as a black line across the bar.
+    pub reference: Option<f64>,
+    /// Colour index: bars of one series share a colour.
+    pub series: usize,
 }
 
-/// A bar chart with error bars (values in [0, 100]) saved as PNG.
+/// A bar chart with error bars and reference lines (values in [0, 100]) saved as PNG.
 pub fn bar_chart(path: &Path, title: &str, y_label: &str, bars: &[Bar]) -> Result<()> {
+    bar_image(path, title, y_label, bars)?.save_png(path)
+}
+
+/// The bar chart's pixels (`path` names it in errors).
+fn bar_image(path: &Path, title: &str, y_label: &str, bars: &[Bar]) -> Result<Rgb> {
     font();
     let (w, h) = (160 + 110 * bars.len().max(1) as u32, 440u32);
     let mut buf = vec![255u8; (w * h * 3) as usize];
@@ -195,7 +204,7 @@ pub fn bar_chart(path: &Path, title: &str, y_label: &str, bars: &[Bar]) -> Resul
             .map_err(|x| e(x.to_string()))?;
         for (i, b) in bars.iter().enumerate() {
             let x = i as f64;
-            let c = COLORS[i % COLORS.len()];
+            let c = COLORS[b.series % COLORS.len()];
             chart
                 .draw_series(std::iter::once(Rectangle::new(
                     [(x - 0.35, 0.0), (x + 0.35, b.value)],
@@ -209,8 +218,37 @@ pub fn bar_chart(path: &Path, title: &str, y_label: &str, bars: &[Bar]) -> Resul
                     BLACK.stroke_width(2),
                 )))
                 .map_err(|x| e(x.to_string()))?;
+            if let Some(r) = b.reference {
+                chart
+                    .draw_series(std::iter::once(PathElement::new(
+                        vec![(x - 0.45, r), (x + 0.45, r)],
+                        BLACK.stroke_width(3),
+                    )))
+                    .map_err(|x| e(x.to_string()))?;
+            }
         }
         root.present().map_err(|x| e(x.to_string()))?;
     }
-    Rgb { width: w as usize, height: h as usize, data: buf }.save_png(path)
+    Ok(Rgb { width: w as usize, height: h as usize, data: buf })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Black pixels in a column through a one-bar chart's bar, above the bar's top.
+    fn black_above_bar(reference: Option<f64>) -> usize {
+        let bar = Bar { label: "a".into(), value: 20.0, error: 0.0, reference, series: 0 };
+        let img = bar_image(Path::new("test.png"), "t", "y", &[bar]).unwrap();
+        let x = img.width / 2 + 28; // through the bar (the plot area starts 56 px in)
+        let px = |y: usize| &img.data[3 * (y * img.width + x)..][..3];
+        let top = (0..img.height).find(|&y| px(y) == [31, 119, 180]).expect("the bar is drawn");
+        (0..top).filter(|&y| px(y) == [0, 0, 0]).count()
+    }
+
+    #[test]
+    fn a_reference_is_drawn_across_its_bar() {
+        assert_eq!(black_above_bar(None), 0);
+        assert!(black_above_bar(Some(90.0)) >= 2);
+    }
 }

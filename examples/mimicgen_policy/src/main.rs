@@ -695,16 +695,18 @@ mod tests {
         assert_eq!(c.env().in_hand.fov_deg, 90.0);
     }
 
+    /// The configuration `mimicgen_policy train ARGS` runs.
+    fn train_config(args: &[&str]) -> Result<RunConfig> {
+        let cli = Cli::parse_from([&["mimicgen_policy", "train"], args].concat());
+        let Some(Command::Train(a)) = cli.command else { panic!("train expected") };
+        a.opts.config()
+    }
+
     #[test]
     fn absolute_actions_default_to_world_proprioception() {
-        let config = |args: &[&str]| {
-            let cli = Cli::parse_from([&["mimicgen_policy", "train"], args].concat());
-            let Some(Command::Train(a)) = cli.command else { panic!("train expected") };
-            a.opts.config()
-        };
-        assert_eq!(config(&[]).unwrap().proprio, ProprioKind::GripperRelative);
-        assert_eq!(config(&["--actions", "abs"]).unwrap().proprio, ProprioKind::World);
-        let e = config(&["--actions", "abs", "--proprio", "gripper-relative"]).unwrap_err();
+        assert_eq!(train_config(&[]).unwrap().proprio, ProprioKind::GripperRelative);
+        assert_eq!(train_config(&["--actions", "abs"]).unwrap().proprio, ProprioKind::World);
+        let e = train_config(&["--actions", "abs", "--proprio", "gripper-relative"]).unwrap_err();
         assert!(e.to_string().contains("--proprio world"), "{e}");
         let base = RunConfig::preset(Preset::Cpu);
         let proprio = |m| mimicgen_policy::sweep::method_config(&base, m, None).unwrap().proprio;
@@ -714,11 +716,7 @@ mod tests {
 
     #[test]
     fn each_encoder_takes_its_learning_rate_unless_lr_is_given() {
-        let config = |args: &[&str]| {
-            let cli = Cli::parse_from([&["mimicgen_policy", "train"], args].concat());
-            let Some(Command::Train(a)) = cli.command else { panic!("train expected") };
-            a.opts.config().unwrap().lr
-        };
+        let config = |args: &[&str]| train_config(args).unwrap().lr;
         assert_eq!(config(&[]), 1e-3);
         assert_eq!(config(&["--encoder", "cnn"]), 1e-4);
         assert_eq!(config(&["--encoder", "cnn", "--lr", "3e-4"]), 3e-4);
@@ -732,16 +730,12 @@ mod tests {
 
     #[test]
     fn torchvision_weights_take_width_64_and_refuse_another() {
-        let config = |args: &[&str]| {
-            let cli = Cli::parse_from([&["mimicgen_policy", "train"], args].concat());
-            let Some(Command::Train(a)) = cli.command else { panic!("train expected") };
-            a.opts.config()
-        };
         let weights = concat!(env!("CARGO_MANIFEST_DIR"), "/Cargo.toml"); // any existing file
         let fa = ["--encoder", "pretrain-fa", "--pretrained", weights];
-        assert_eq!(config(&fa).unwrap().cnn_width, 64);
-        assert_eq!(config(&["--encoder", "cnn", "--cnn-width", "64"]).unwrap().cnn_width, 64);
-        let err = config(&[&fa[..], &["--cnn-width", "32"]].concat()).unwrap_err().to_string();
+        assert_eq!(train_config(&fa).unwrap().cnn_width, 64);
+        assert_eq!(train_config(&["--encoder", "cnn", "--cnn-width", "64"]).unwrap().cnn_width, 64);
+        let err =
+            train_config(&[&fa[..], &["--cnn-width", "32"]].concat()).unwrap_err().to_string();
         assert!(err.contains("width 64") && err.contains("32"), "{err}");
     }
 }

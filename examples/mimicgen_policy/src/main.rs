@@ -240,8 +240,8 @@ struct Options {
     #[arg(long)]
     eval_every: Option<usize>,
     /// Stop training after this many evaluations in a row without a new best success rate,
-    /// counted from the first success (0: train for --steps, which stays the learning-rate
-    /// schedule's length).
+    /// counted from the first evaluation at 10% or more (0: train for --steps, which stays the
+    /// learning-rate schedule's length).
     #[arg(long)]
     patience: Option<usize>,
     /// U-Net widths, e.g. 64,128,256.

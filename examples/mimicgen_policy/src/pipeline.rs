@@ -169,16 +169,17 @@ fn read_evals(dir: &Path) -> Vec<EvalPoint> {
         .unwrap_or_default()
 }
 
-/// Whether the last `patience` evaluations (success counts in step order) all failed to beat
-/// the best before them; never with `patience` 0, nor before the first success (a policy that
-/// has not started to succeed has not stopped rising: it trains on, up to `--steps`).
-pub fn stalled(successes: &[usize], patience: usize) -> bool {
+/// Whether the last `patience` evaluations (success counts out of `episodes`, in step order)
+/// all failed to beat the best before them; never with `patience` 0, nor before an evaluation
+/// has reached a tenth of its episodes (a policy that has not started to succeed, one lucky
+/// episode aside, has not stopped rising: it trains on, up to `--steps`).
+pub fn stalled(successes: &[usize], episodes: usize, patience: usize) -> bool {
     if patience == 0 || successes.len() <= patience {
         return false;
     }
     let (before, last) = successes.split_at(successes.len() - patience);
     let best = before.iter().max().copied().unwrap_or(0);
-    best > 0 && last.iter().all(|&s| s <= best)
+    best > 0 && 10 * best >= episodes && last.iter().all(|&s| s <= best)
 }
 
 /// Refuses a folder that already holds a run of another configuration, then writes
@@ -277,7 +278,7 @@ pub fn run(
     };
     let stop = || {
         let successes: Vec<usize> = read_evals(dir).iter().map(|e| e.successes).collect();
-        builtin && stalled(&successes, config.patience)
+        builtin && stalled(&successes, config.eval_episodes, config.patience)
     };
     let trained: Trained = train(config, train_set, dir, progress, on_eval, stop)?;
     let start = Instant::now();
@@ -499,12 +500,15 @@ mod tests {
 
     #[test]
     fn training_stalls_after_patience_evaluations_without_a_new_best() {
-        assert!(!stalled(&[10, 20, 20, 20], 0), "patience 0 never stops");
-        assert!(stalled(&[10, 20, 20, 19], 2), "two evaluations at or under the best 20");
-        assert!(!stalled(&[10, 20, 19, 21], 2), "21 beats the best before it");
-        assert!(!stalled(&[10, 20, 20], 2), "the first evaluation has nothing to beat");
-        assert!(stalled(&[30, 10, 5], 2));
-        assert!(!stalled(&[0, 0, 0, 0, 0], 2), "no success yet: not stalled");
-        assert!(stalled(&[0, 2, 1, 2], 2), "the first success starts the count");
+        assert!(!stalled(&[10, 20, 20, 20], 50, 0), "patience 0 never stops");
+        assert!(stalled(&[10, 20, 20, 19], 50, 2), "two evaluations at or under the best 20");
+        assert!(!stalled(&[10, 20, 19, 21], 50, 2), "21 beats the best before it");
+        assert!(!stalled(&[10, 20, 20], 50, 2), "the first evaluation has nothing to beat");
+        assert!(stalled(&[30, 10, 5], 50, 2));
+        assert!(!stalled(&[0, 0, 0, 0, 0], 50, 2), "no success yet: not stalled");
+        assert!(!stalled(&[0, 0, 1, 0, 0], 50, 2), "one success of 50 is not a start");
+        assert!(!stalled(&[0, 4, 1, 4], 50, 2), "under a tenth of the episodes");
+        assert!(stalled(&[0, 5, 1, 5], 50, 2), "a tenth of the episodes starts the count");
+        assert!(stalled(&[0, 1, 1, 1], 10, 2), "1 of 10 is a tenth");
     }
 }

@@ -5,7 +5,7 @@
 //!
 //! With `--patience P` a cell trains until its success rate stops rising (evaluated every
 //! `--eval-every` steps, stopped after P evaluations without a new best counted from its first
-//! success, at most `--steps`);
+//! evaluation at 10% or more, at most `--steps`);
 //! the table gives each method's best evaluation, as the paper reports the best of its
 //! evaluations, and the success at the largest step every finished cell reached.
 

@@ -135,6 +135,9 @@ pub fn evaluate(
     bar: &indicatif::ProgressBar,
     device: &Device,
 ) -> Result<Rollouts> {
+    if episodes == 0 {
+        return Err(Error::Invalid("evaluation needs at least 1 episode, got 0".into()));
+    }
     with_sampling_weights(policy, |weights| {
         rollouts(policy, weights, config, episodes, record, bar, device)
     })
@@ -260,4 +263,20 @@ pub fn chunk_latency(
     })?;
     times.sort_by(f64::total_cmp);
     Ok(times[times.len() / 2])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Preset;
+
+    #[test]
+    fn an_evaluation_of_no_episodes_is_refused() {
+        let config = RunConfig::preset(Preset::Cpu);
+        let device = Device::flex();
+        let policy = crate::policy::untrained(&config, &device).unwrap();
+        let bar = indicatif::ProgressBar::hidden();
+        let e = evaluate(&policy, &config, 0, false, &bar, &device).unwrap_err().to_string();
+        assert!(e.contains("at least 1 episode"), "{e}");
+    }
 }

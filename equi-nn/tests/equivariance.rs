@@ -204,7 +204,10 @@ fn paper_encoder_prepared_export_matches() {
     let plain = exported.encode(x.clone()).unwrap();
     let prepared = exported.prepare();
     let err = rel_err_2d(prepared.encode(x).unwrap(), plain.clone());
-    assert!(err < 1e-6, "prepared export differs from the export by {err:.2e}");
+    // Winograd's transforms round differently from the direct product, and the SIMD width the
+    // kernels pick at run time changes the order of the sums: over the encoder's nine 3x3
+    // layers the two exports differ by about 1e-6 of the largest feature.
+    assert!(err < 1e-5, "prepared export differs from the export by {err:.2e}");
     let err = rel_err_2d(plain, y);
     assert!(err < 1e-5, "export differs by {err:.2e}");
     assert_eq!((exported.output(), prepared.output()), (enc.output(), enc.output()));

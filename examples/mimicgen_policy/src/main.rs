@@ -730,8 +730,8 @@ mod tests {
 
     #[test]
     fn torchvision_weights_take_width_64_and_refuse_another() {
-        let weights = concat!(env!("CARGO_MANIFEST_DIR"), "/Cargo.toml"); // any existing file
-        let fa = ["--encoder", "pretrain-fa", "--pretrained", weights];
+        let exe = std::env::current_exe().unwrap(); // any existing file
+        let fa = ["--encoder", "pretrain-fa", "--pretrained", exe.to_str().unwrap()];
         assert_eq!(train_config(&fa).unwrap().cnn_width, 64);
         assert_eq!(train_config(&["--encoder", "cnn", "--cnn-width", "64"]).unwrap().cnn_width, 64);
         let err =

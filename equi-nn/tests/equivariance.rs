@@ -204,9 +204,9 @@ fn paper_encoder_prepared_export_matches() {
     let plain = exported.encode(x.clone()).unwrap();
     let prepared = exported.prepare();
     let err = rel_err_2d(prepared.encode(x).unwrap(), plain.clone());
-    // Winograd's transforms round differently from the direct product, and the SIMD width the
-    // kernels pick at run time changes the order of the sums: over the encoder's nine 3x3
-    // layers the two exports differ by about 1e-6 of the largest feature.
+    // Winograd's transforms round differently from the direct product. The weights and the
+    // image come from burn's shared random stream, which this binary's tests draw from in any
+    // order: over such draws the two exports differed by 5.6e-7 to 1.2e-6 of the largest feature.
     assert!(err < 1e-5, "prepared export differs from the export by {err:.2e}");
     let err = rel_err_2d(plain, y);
     assert!(err < 1e-5, "export differs by {err:.2e}");

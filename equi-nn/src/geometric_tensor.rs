@@ -100,6 +100,31 @@ pub fn transform_image(x: Tensor<4>, group: Group, g: GroupElement) -> Tensor<4>
 /// Bilinear resampling `out(x) = in(A^-1 x)` about the image centre, zero outside.
 pub fn rotate_bilinear(x: Tensor<4>, a: nalgebra::Matrix2<f64>) -> Tensor<4> {
     let [n, _, h, w] = x.dims();
+    let grid =
+        Tensor::<4>::from_data(TensorData::new(sampling_grid(h, w, a), [1, h, w, 2]), &x.device());
+    sample_bilinear(x, grid.repeat_dim(0, n))
+}
+
+/// Each image `i` of `x` (`[N, C, H, W]`) turned counter-clockwise by `angles[i]` radians about
+/// its centre: [`rotate_bilinear`] with one rotation per image.
+pub fn rotate_each(x: Tensor<4>, angles: &[f64]) -> Result<Tensor<4>> {
+    let [n, _, h, w] = x.dims();
+    if angles.len() != n {
+        return Err(NnError::Shape {
+            layer: "rotate_each".into(),
+            reason: format!("{} angles for a batch of {n} images", angles.len()),
+        });
+    }
+    let grid: Vec<f32> = angles
+        .iter()
+        .flat_map(|&t| sampling_grid(h, w, nalgebra::Rotation2::new(t).into_inner()))
+        .collect();
+    let grid = Tensor::<4>::from_data(TensorData::new(grid, [n, h, w, 2]), &x.device());
+    Ok(sample_bilinear(x, grid))
+}
+
+/// The `[H, W, 2]` grid (flat) of source points `A^-1 x` in grid-sample coordinates.
+fn sampling_grid(h: usize, w: usize, a: nalgebra::Matrix2<f64>) -> Vec<f32> {
     let inv = a.try_inverse().expect("an orthogonal matrix");
     let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
     let mut grid = Vec::with_capacity(h * w * 2);
@@ -112,10 +137,40 @@ pub fn rotate_bilinear(x: Tensor<4>, a: nalgebra::Matrix2<f64>) -> Tensor<4> {
             grid.push((2.0 * sr / (h as f64 - 1.0).max(1.0) - 1.0) as f32);
         }
     }
-    let grid =
-        Tensor::<4>::from_data(TensorData::new(grid, [1, h, w, 2]), &x.device()).repeat_dim(0, n);
+    grid
+}
+
+fn sample_bilinear(x: Tensor<4>, grid: Tensor<4>) -> Tensor<4> {
     x.grid_sample_2d(
         grid,
         GridSampleOptions::new(InterpolateMode::Bilinear).with_align_corners(true),
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use std::f64::consts::FRAC_PI_2;
+
+    use burn::tensor::Device;
+
+    use super::*;
+    use crate::kernels::testing::values;
+
+    #[test]
+    fn rotate_each_turns_each_image_by_its_own_angle() {
+        let device = Device::default();
+        let x = values([3, 2, 7, 7], 1, 1.0, &device);
+        let turned = rotate_each(x.clone(), &[FRAC_PI_2, 0.0, 0.9]).unwrap();
+        let image = |t: &Tensor<4>, i: usize| t.clone().narrow(0, i, 1);
+        let g = GroupElement::rotation(1);
+        let exact = transform_image(image(&x, 0), Group::cyclic(4).unwrap(), g);
+        let err = |a: Tensor<4>, b: Tensor<4>| (a - b).abs().max().into_scalar::<f32>();
+        // A quarter turn samples the grid points themselves: the pixel permutation, to rounding.
+        assert!(err(image(&turned, 0), exact) < 1e-5);
+        assert!(err(image(&turned, 1), image(&x, 1)) < 1e-5);
+        let one = rotate_bilinear(image(&x, 2), nalgebra::Rotation2::new(0.9).into_inner());
+        assert_eq!(err(image(&turned, 2), one), 0.0);
+        let wrong = rotate_each(x, &[0.0; 2]).unwrap_err().to_string();
+        assert!(wrong.contains("2 angles for a batch of 3"), "{wrong}");
+    }
 }

@@ -242,6 +242,11 @@ pub struct RunConfig {
     pub resolution: usize,
     /// Crop fed to the encoder (random in training, centre in evaluation).
     pub crop: usize,
+    /// Rotation augmentation: each training window seen with the world turned about the
+    /// gripper's approach axis by a uniform random angle (the eye-in-hand images turned
+    /// bilinearly, the relative actions with them); older configurations read false.
+    #[serde(default)]
+    pub rotation_augmentation: bool,
     /// Eye-in-hand field of view (degrees).
     pub fov_deg: f64,
     /// Rays per pixel side of the rendered cameras (1: one ray through each pixel centre; `s`:
@@ -374,6 +379,7 @@ impl RunConfig {
                 proprio: ProprioKind::GripperRelative,
                 resolution: 40,
                 crop: 40,
+                rotation_augmentation: false,
                 fov_deg: CPU_FOV_DEG,
                 render_samples: 1,
                 horizon: 16,
@@ -499,6 +505,16 @@ impl RunConfig {
                  (use --proprio world, as Diffusion Policy does)"
                 .into());
         }
+        if self.rotation_augmentation
+            && (self.actions != ActionKind::Rel
+                || self.observation != ObservationKind::InHand
+                || self.proprio != ProprioKind::GripperRelative)
+        {
+            return bad("rotation augmentation turns the eye-in-hand view about the gripper's \
+                 axis: it needs relative actions, the eye-in-hand camera only and gripper-relative \
+                 proprioception (a world-frame action, camera or pose does not turn with it)"
+                .into());
+        }
         if ![1, 2, 4, 8, 16].contains(&self.group_order) {
             return bad(format!("group order {} is not one of 1, 2, 4, 8, 16", self.group_order));
         }
@@ -564,13 +580,31 @@ impl RunConfig {
             ObservationKind::InHand => "in-hand",
             ObservationKind::InHandExternal => "in-hand+external",
         };
-        format!("{}-{enc}-{obs}", self.actions.to_possible_value().expect("named").get_name())
+        let aug = if self.rotation_augmentation { "+rot-aug" } else { "" };
+        format!("{}-{enc}{aug}-{obs}", self.actions.to_possible_value().expect("named").get_name())
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn rotation_augmentation_names_its_cell_and_needs_what_turns_with_the_gripper() {
+        let mut c = RunConfig::preset(Preset::Cpu);
+        c.set_encoder(EncoderKind::Cnn);
+        c.rotation_augmentation = true;
+        c.validate().unwrap();
+        assert_eq!(c.method(), "rel-cnn+rot-aug-in-hand");
+        let mut abs = c.clone();
+        abs.set_actions(ActionKind::Abs);
+        let mut external = c.clone();
+        external.observation = ObservationKind::InHandExternal;
+        for bad in [abs, external] {
+            let err = bad.validate().unwrap_err().to_string();
+            assert!(err.contains("rotation augmentation"), "{err}");
+        }
+    }
 
     #[test]
     fn presets_validate_and_the_paper_preset_has_the_papers_values() {

@@ -202,6 +202,11 @@ struct Options {
     /// the resolution: no crop).
     #[arg(long)]
     crop: Option<usize>,
+    /// Turn each training window by a uniform random angle about the gripper's approach axis
+    /// (eye-in-hand images and relative actions together): rotation augmentation, the
+    /// non-equivariant route to the symmetry the equivariant encoders build in.
+    #[arg(long)]
+    rotation_augmentation: bool,
     /// N of C_N (1, 2, 4, 8, 16).
     #[arg(long)]
     group_order: Option<usize>,
@@ -335,6 +340,7 @@ impl Options {
         if let Some(s) = self.crop {
             c.crop = s;
         }
+        c.rotation_augmentation |= self.rotation_augmentation;
         if self.pretrained.is_some() {
             c.pretrained = self.pretrained.clone();
             c.cnn_width = self.cnn_width.unwrap_or(64);

@@ -78,7 +78,8 @@ pub fn train(
         config.batch_size,
         config.crop,
         config.seed,
-    )?;
+    )?
+    .with_rotation_augmentation(config.rotation_augmentation);
     let (actions, proprio) = batches.normalizer_data()?;
     let policy = policy::build(config, &actions, &proprio, &ad)?;
     let mut trainer = Trainer::new(policy, trainer_config(config, progress), ad, dir)?

@@ -266,3 +266,67 @@ fn turning_the_world_about_the_gripper_axis_rotates_the_relative_trajectory() {
         }
     }
 }
+
+#[test]
+fn rotation_augmentation_at_a_quarter_turn_is_the_world_turned_about_the_gripper() {
+    use burn::tensor::{Device, Tensor, TensorData};
+    use diffusion::policy::ObservationBatch;
+    use mimicgen_policy::dataset::augment::rotate_windows;
+    use mimicgen_policy::dataset::sampler::push_chw;
+
+    let device = Device::default();
+    let planes = |img: &[u8]| {
+        let mut v = Vec::with_capacity(img.len());
+        push_chw(&mut v, img);
+        Tensor::<5>::from_data(TensorData::new(v, [1, 1, 3, RES, RES]), &device)
+    };
+    let action = |p: &Pose| {
+        let v: Vec<f32> = p.action10(1.0).iter().map(|&x| x as f32).collect();
+        Tensor::<3>::from_data(TensorData::new(v, [1, 1, 10]), &device)
+    };
+    for seed in 0..3u64 {
+        let kind = TaskKind::Stack;
+        let a = Env::new(config(kind), seed);
+        let mut b = a.clone();
+        b.world = turn_about_gripper(&a.world);
+        let mut checked = 0;
+        run_pair(kind, seed, false, a, b, |step, a, b, ta, tb| {
+            if a.world.grasp.is_some() || b.world.grasp.is_some() {
+                return false;
+            }
+            if !step.is_multiple_of(4) {
+                return true;
+            }
+            let obs = ObservationBatch {
+                images: planes(&in_hand(a)),
+                proprio: Tensor::zeros([1, 1, 12], &device),
+            };
+            let (obs, act) = rotate_windows(obs, action(&relative(a, ta)), &[FRAC_PI_2]).unwrap();
+            // The image: the turned world's view, outside the finger bands (before and after).
+            let got: Vec<f32> = obs.images.into_data().try_to_vec().unwrap();
+            let want: Vec<f32> = planes(&in_hand(b)).into_data().try_to_vec().unwrap();
+            let band = finger_band(RES, a.world.gripper.width);
+            for (i, (x, y)) in got.iter().zip(&want).enumerate() {
+                let (r, c) = ((i / RES) % RES, i % RES);
+                let excluded = in_finger_band(r, c, band) || in_finger_band(c, RES - 1 - r, band);
+                assert!(
+                    excluded || (x - y).abs() < 1e-4,
+                    "seed {seed} step {step} value {i}: {x} against the turned world's {y}"
+                );
+            }
+            // The relative position: the turned world's expert's.
+            let got: Vec<f32> = act.into_data().try_to_vec().unwrap();
+            let want = relative(b, tb).position();
+            for k in 0..3 {
+                assert!(
+                    (got[k] as f64 - want[k]).abs() < 1e-5,
+                    "seed {seed} step {step}: position {:?} against {want:?}",
+                    &got[..3]
+                );
+            }
+            checked += 1;
+            true
+        });
+        assert!(checked >= 3, "seed {seed}: {checked} states before the grasp");
+    }
+}

@@ -1,6 +1,9 @@
 //! Training batches: random windows of the demonstrations (Diffusion Policy's sampler), each
-//! image randomly cropped, as policy tensors. The batch of a step depends only on the seed and
+//! image randomly cropped (and, with [`WindowBatches::with_rotation_augmentation`], turned about
+//! the gripper's axis: [`super::augment`]), as policy tensors. The batch of a step depends only on the seed and
 //! the step, so a resumed run sees the same data.
+
+use std::f64::consts::TAU;
 
 use burn::tensor::{Device, Tensor, TensorData};
 use diffusion::policy::ObservationBatch;
@@ -9,6 +12,7 @@ use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use rayon::prelude::*;
 
+use super::augment::{random_angles, rotate_windows};
 use super::sampler::{SequenceSampler, Window, WindowSpec};
 use super::trajectory::Trajectory;
 use crate::error::{Error, Result};
@@ -20,6 +24,7 @@ pub struct WindowBatches {
     spec: WindowSpec,
     batch_size: usize,
     crop: usize,
+    rotation_augmentation: bool,
     seed: u64,
 }
 
@@ -63,7 +68,20 @@ impl WindowBatches {
                 t.resolution
             )));
         }
-        Ok(Self { trajectories, sampler, spec, batch_size, crop, seed })
+        Ok(Self {
+            trajectories,
+            sampler,
+            spec,
+            batch_size,
+            crop,
+            rotation_augmentation: false,
+            seed,
+        })
+    }
+
+    /// Turns each training window by a random angle about the gripper's axis (`on`), or not.
+    pub fn with_rotation_augmentation(self, on: bool) -> Self {
+        Self { rotation_augmentation: on, ..self }
     }
 
     /// Number of windows.
@@ -86,8 +104,9 @@ impl WindowBatches {
         self.spec.window(&self.trajectories[k], &steps)
     }
 
-    /// Every window's actions (`[windows * horizon, 10]`) and proprioception
-    /// (`[windows * n_obs, P]`), flat, for fitting the normalisers.
+    /// Every window's actions (`[windows * horizon, 10]`; with rotation augmentation each
+    /// window at 16 angles) and proprioception (`[windows * n_obs, P]`), flat, for fitting the
+    /// normalisers.
     pub fn normalizer_data(&self) -> Result<(Vec<f32>, Vec<f32>)> {
         let parts: Vec<(Vec<f32>, Vec<f32>)> = (0..self.len())
             .into_par_iter()
@@ -95,7 +114,17 @@ impl WindowBatches {
             .collect::<Result<_>>()?;
         let (mut a, mut p) = (vec![], vec![]);
         for (x, y) in parts {
-            a.extend(x);
+            if self.rotation_augmentation {
+                // The actions turned by the 16 multiples of 22.5 degrees: a turned window's
+                // planar values then stay within 2% (1 - cos 11.25 degrees) of the fitted range.
+                for k in 0..16 {
+                    let mut turned = x.clone();
+                    equi_core::se3::rotate_action10_about_z(k as f64 * TAU / 16.0, &mut turned);
+                    a.extend(turned);
+                }
+            } else {
+                a.extend(x);
+            }
             p.extend(y);
         }
         Ok((a, p))
@@ -144,7 +173,13 @@ impl BatchSource for WindowBatches {
         let offsets: Vec<(usize, usize)> = (0..self.batch_size)
             .map(|_| (rng.random_range(0..span), rng.random_range(0..span)))
             .collect();
-        self.gather(&indices, &offsets, device).map_err(|e| diffusion::DiffusionError::Config {
+        let angles = self.rotation_augmentation.then(|| random_angles(&mut rng, self.batch_size));
+        let batch =
+            self.gather(&indices, &offsets, device).and_then(|(obs, actions)| match angles {
+                Some(angles) => rotate_windows(obs, actions, &angles),
+                None => Ok((obs, actions)),
+            });
+        batch.map_err(|e| diffusion::DiffusionError::Config {
             what: format!("training batch {step}"),
             reason: e.to_string(),
         })

@@ -2,17 +2,22 @@
 //! over the 8 rotations of a 76x76 crop, AttentionPool2d, regular Frame Averaging; inference
 //! also with the trunk's convolutions prepared (`PretrainedFaEncoder::prepare`), that trunk
 //! alone on 8 images, and its prepared layers that Winograd does not take (the 7x7 stem, the
-//! stride-2 3x3 and 1x1 layers) on their 8-image inputs.
+//! stride-2 3x3 and 1x1 layers) on their 8-image inputs; the stem's max pool in a training step,
+//! ours beside burn's.
 //! The `peers` bench times the same workloads against PyTorch in one run.
 
 use std::time::Duration;
 
 use burn::nn::conv::Conv2dConfig;
 use burn::nn::PaddingConfig2d;
+use burn::tensor::ops::MaxPoolOptions;
 use burn::tensor::{Device, Distribution, Tensor};
 use criterion::{criterion_group, criterion_main, Criterion};
 use equi_nn::encoder::{ImageEncoder, PretrainedFaEncoderConfig, ResNetConfig};
 use equi_nn::kernels::PreparedConvs;
+
+/// A max pooling, as `equi_nn::kernels::max_pool2d` and burn's `max_pool2d` are.
+type Pool = fn(Tensor<4>, MaxPoolOptions<2>) -> Tensor<4>;
 
 fn bench(c: &mut Criterion) {
     equi_nn::kernels::keep_freed_memory();
@@ -61,6 +66,17 @@ fn bench(c: &mut Criterion) {
         }
     }
     let ad = dev.clone().autodiff();
+    // The stem's 3x3 stride-2 max pool in a training step at batch 64 (512 images of 64 x 38 x
+    // 38), forward and input gradient: ours and burn's, side by side.
+    let stem = Tensor::<4>::random([512, 64, 38, 38], Distribution::Default, &ad).require_grad();
+    let pool = MaxPoolOptions::new([3, 3]).with_stride([2, 2]).with_padding([1, 1]);
+    let pools: [(&str, Pool); 2] =
+        [("ours", equi_nn::kernels::max_pool2d), ("burn", burn::tensor::module::max_pool2d)];
+    for (name, f) in pools {
+        g.bench_function(format!("stem_pool_batch64_forward_backward_{name}"), |b| {
+            b.iter(|| std::hint::black_box(f(stem.clone(), pool.clone()).sum().backward()))
+        });
+    }
     let train = PretrainedFaEncoderConfig::new().init(&ad).unwrap();
     let batch = Tensor::<4>::random([64, 3, 84, 84], Distribution::Default, &ad);
     g.measurement_time(Duration::from_secs(60));

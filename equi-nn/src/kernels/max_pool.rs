@@ -1,23 +1,33 @@
-//! 2-D max pooling for inference on flex, as two passes over contiguous runs.
+//! 2-D max pooling on flex as two passes over contiguous runs, with a backward that finds each
+//! window's maximum again instead of storing its index.
 //!
-//! burn-flex's `max_pool2d` computes every window's argmax too (one scalar pass with a branch
-//! per value) and drops it when no gradient is wanted; in the ResNet-18 trunk of Frame
+//! burn-flex's `max_pool2d` computes every window's argmax (one scalar pass with a branch per
+//! value, and an `i64` per output when a gradient is wanted); in the ResNet-18 trunk of Frame
 //! Averaging that was a seventh of an observation's inference. Here each plane is pooled along
 //! its rows first (`r[i][ow] = max_kw x[i][ow s + kw - p]`) and then along its columns
 //! (`y[oh][ow] = max_kh r[oh s + kh - p][ow]`), both passes vectorised over `ow`. The window's
 //! first maximum in burn's row-major order wins at both passes, so the output is burn's bit for
 //! bit (a NaN anywhere in a window gives NaN, a window of padding only gives `-inf`; tested).
 //!
-//! [`max_pool2d`] takes this path for f32 tensors on flex without autodiff, dilation 1, floor
-//! mode and symmetric padding; everything else is burn's `max_pool2d`.
+//! The backward, `dx[argmax w] += dy[w]` over the windows `w` in order, takes as argmax the first
+//! value of the window equal to `y[w]` (the last NaN where `y[w]` is NaN): burn's index, so the
+//! input gradient is burn's bit for bit too (tested).
+//!
+//! [`max_pool2d`] takes this path for f32 tensors on flex, with or without autodiff, dilation 1,
+//! floor mode and symmetric padding; everything else is burn's `max_pool2d`.
 
+use burn::backend::autodiff::checkpoint::base::Checkpointer;
+use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
+use burn::backend::autodiff::grads::Gradients;
+use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::autodiff::NodeId;
 use burn::backend::tensor::FloatTensor;
-use burn::backend::{backend_extension, Backend, Flex, TensorMetadata};
+use burn::backend::{backend_extension, Autodiff, Backend, Flex, TensorMetadata};
 use burn::tensor::ops::MaxPoolOptions;
-use burn::tensor::{Shape, Tensor, TensorData};
+use burn::tensor::{DType, Device, Shape, Tensor, TensorData};
 use rayon::prelude::*;
 
-use super::{plain_flex_f32, values_of};
+use super::values_of;
 
 /// One pooling's sizes per axis (rows, then columns).
 #[derive(Debug, Clone, Copy)]
@@ -28,18 +38,61 @@ pub struct Pool {
 }
 
 /// The two-pass pooling as a flex operation.
-#[backend_extension(Flex)]
+#[backend_extension(Flex, Autodiff)]
 pub trait MaxPoolBackend: Backend {
     /// `[B, C, H, W] -> [B, C, H', W']`.
     fn max_pool2d_rows_then_columns(x: FloatTensor<Self>, pool: Pool) -> FloatTensor<Self> {
-        let [b, c, h, w] = x.shape().dims::<4>();
-        let device = x.device();
-        let (y, [ho, wo]) = pool_planes(&values_of::<Self>(&x), [h, w], pool);
-        Self::float_from_data(TensorData::new(y, Shape::new([b, c, ho, wo])), &device)
+        pooled::<Self>(&x, pool)
     }
 }
 
 impl MaxPoolBackend for Flex {}
+
+/// The pooled tensor of `x` (see the module docs).
+fn pooled<B: Backend>(x: &FloatTensor<B>, pool: Pool) -> FloatTensor<B> {
+    let [b, c, h, w] = x.shape().dims::<4>();
+    let (y, [ho, wo]) = pool_planes(&values_of::<B>(x), [h, w], pool);
+    B::float_from_data(TensorData::new(y, Shape::new([b, c, ho, wo])), &x.device())
+}
+
+#[derive(Debug)]
+struct MaxPoolGrad;
+
+impl<B: Backend> Backward<B, 1> for MaxPoolGrad {
+    /// The input's checkpoint, the pooled output and the pooling.
+    type State = (NodeId, FloatTensor<B>, Pool);
+
+    fn backward(
+        self,
+        ops: Ops<Self::State, 1>,
+        grads: &mut Gradients,
+        checkpointer: &mut Checkpointer,
+    ) {
+        let [node_x] = ops.parents;
+        let grad = grads.consume::<B>(&ops.node);
+        let (x_state, y, pool) = ops.state;
+        let Some(node) = node_x else { return };
+        let x: FloatTensor<B> = checkpointer.retrieve_node_output(x_state);
+        let shape = x.shape();
+        let [_, _, h, w] = shape.dims::<4>();
+        let (xv, yv, dy) = (values_of::<B>(&x), values_of::<B>(&y), values_of::<B>(&grad));
+        let dx = unpool_planes(&xv, &yv, &dy, [h, w], pool);
+        grads.register::<B>(node.id, B::float_from_data(TensorData::new(dx, shape), &x.device()));
+    }
+}
+
+impl<B: Backend, C: CheckpointStrategy> MaxPoolBackend for Autodiff<B, C> {
+    fn max_pool2d_rows_then_columns(x: FloatTensor<Self>, pool: Pool) -> FloatTensor<Self> {
+        let y = pooled::<B>(x.primitive(), pool);
+        match MaxPoolGrad.prepare::<C>([x.node()]).compute_bound().stateful() {
+            OpsKind::Tracked(mut prep) => {
+                let state = (prep.checkpoint(&x), y.clone(), pool);
+                prep.finish(state, y)
+            }
+            OpsKind::UnTracked(prep) => prep.finish(y),
+        }
+    }
+}
 
 /// `max_pool2d(x, options)`: the two-pass path where it applies (see the module docs), burn's
 /// operation elsewhere.
@@ -48,7 +101,8 @@ pub fn max_pool2d(x: Tensor<4>, options: MaxPoolOptions<2>) -> Tensor<4> {
     let symmetric = options.padding.iter().all(|&(a, b)| a == b);
     let padding = options.padding.map(|(a, _)| a);
     let covered = (0..2).all(|i| [h, w][i] + 2 * padding[i] >= options.kernel_size[i]);
-    if !(plain_flex_f32(&x)
+    if !(x.device() == Device::flex()
+        && x.dtype() == DType::F32
         && options.dilation == [1, 1]
         && !options.ceil_mode
         && symmetric
@@ -105,13 +159,24 @@ fn pool_run(line: &[f32], out: &mut [f32], kernel: usize, stride: usize, pad: us
     out.fill(f32::NEG_INFINITY);
     let n = line.len();
     for kw in 0..kernel {
-        // Outputs whose column `o stride + kw - pad` lies in `[0, n)`.
-        let lo = pad.saturating_sub(kw).div_ceil(stride);
-        let hi = if n + pad > kw { ((n + pad - kw - 1) / stride + 1).min(out.len()) } else { 0 };
-        for o in lo..hi {
+        for o in covered(n, out.len(), kw, stride, pad) {
             out[o] = pick(out[o], line[o * stride + kw - pad]);
         }
     }
+}
+
+/// The outputs `o < outputs` whose tap `kw` reads column `o stride + kw - pad` inside `[0, n)`.
+#[inline(always)]
+fn covered(
+    n: usize,
+    outputs: usize,
+    kw: usize,
+    stride: usize,
+    pad: usize,
+) -> std::ops::Range<usize> {
+    let lo = pad.saturating_sub(kw).div_ceil(stride);
+    let hi = if n + pad > kw { ((n + pad - kw - 1) / stride + 1).min(outputs) } else { 0 };
+    lo..hi.max(lo)
 }
 
 /// burn's update of a running maximum: a larger value or a NaN replaces it.
@@ -124,10 +189,74 @@ fn pick(m: f32, v: f32) -> f32 {
     }
 }
 
+/// The input gradient of [`pool_planes`]: `dx[argmax w] += dy[w]` over each plane's windows in
+/// order, the argmax as in the module docs; in parallel over the planes.
+fn unpool_planes(x: &[f32], y: &[f32], dy: &[f32], [h, w]: [usize; 2], pool: Pool) -> Vec<f32> {
+    let Pool { kernel: k, stride: s, padding: p } = pool;
+    let mut dx = vec![0f32; x.len()];
+    let planes = x.len() / (h * w);
+    if planes == 0 {
+        return dx;
+    }
+    let out = y.len() / planes;
+    let wo = (w + 2 * p[1] - k[1]) / s[1] + 1;
+    let cols: Vec<_> = (0..wo).map(|ow| window(ow, k[1], s[1], p[1], w)).collect();
+    let outputs = y.par_chunks(out).zip(dy.par_chunks(out));
+    dx.par_chunks_mut(h * w).zip(x.par_chunks(h * w)).zip(outputs).for_each(
+        |((d, plane), (ys, dys))| {
+            for (oh, (ys, dys)) in ys.chunks_exact(wo).zip(dys.chunks_exact(wo)).enumerate() {
+                let rows = window(oh, k[0], s[0], p[0], h);
+                for ((&m, &g), c) in ys.iter().zip(dys).zip(&cols) {
+                    if let Some(a) = argmax(plane, w, rows.clone(), c.clone(), m) {
+                        d[a] += g;
+                    }
+                }
+            }
+        },
+    );
+    dx
+}
+
+/// burn's argmax of the window `rows x cols` of a `[_, w]` plane whose maximum is `m`: the first
+/// value equal to `m` in row-major order, or the last NaN where `m` is NaN; `None` for an empty
+/// window.
+#[inline(always)]
+fn argmax(
+    plane: &[f32],
+    w: usize,
+    rows: std::ops::Range<usize>,
+    cols: std::ops::Range<usize>,
+    m: f32,
+) -> Option<usize> {
+    let mut at = None;
+    if m.is_nan() {
+        for i in rows {
+            for j in cols.clone() {
+                at = if plane[i * w + j].is_nan() { Some(i * w + j) } else { at };
+            }
+        }
+        return at;
+    }
+    // Backwards over the window, so that the first equal value is the last one kept: no branch
+    // on the data (a window's maximum sits anywhere in it).
+    for i in rows.rev() {
+        for j in cols.clone().rev() {
+            at = if plane[i * w + j] == m { Some(i * w + j) } else { at };
+        }
+    }
+    at
+}
+
+/// The in-bounds inputs `[o s - p, o s + k - p)` of output `o`'s window along an axis of `n`.
+fn window(o: usize, k: usize, s: usize, p: usize, n: usize) -> std::ops::Range<usize> {
+    let start = (o * s).saturating_sub(p);
+    start..(o * s + k).saturating_sub(p).min(n).max(start)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::kernels::testing::values;
+    use crate::kernels::testing::{host_values, values};
     use burn::tensor::Device;
 
     fn bits(t: Tensor<4>) -> Vec<u32> {
@@ -182,16 +311,65 @@ mod tests {
         }
     }
 
+    /// Output and input gradient of `pool` for the loss `sum(y * probe)` on autodiff flex.
+    fn with_grad(
+        pool: fn(Tensor<4>, MaxPoolOptions<2>) -> Tensor<4>,
+        x: &Tensor<4>,
+        options: &MaxPoolOptions<2>,
+    ) -> (Vec<u32>, Vec<u32>) {
+        let x = x.clone().require_grad();
+        let y = pool(x.clone(), options.clone());
+        let probe = values(y.dims(), 11, 1.0, &x.device());
+        let grads = (y.clone() * probe).sum().backward();
+        let dx = x.grad(&grads).expect("the input's gradient");
+        (
+            bits(y.inner()),
+            dx.into_data().try_to_vec::<f32>().unwrap().iter().map(|v| v.to_bits()).collect(),
+        )
+    }
+
+    #[test]
+    fn gradient_is_burns_bit_for_bit() {
+        let device = Device::flex().autodiff();
+        // Values on a coarse grid tie often; stride 1 windows overlap, so an input collects the
+        // gradient of several windows; a NaN, infinities and a signed zero; a plane smaller
+        // than the window.
+        let cases = [
+            ([2, 3, 38, 38], [3, 3], [2, 2], [1, 1]),
+            ([1, 2, 9, 9], [3, 3], [1, 1], [1, 1]),
+            ([1, 3, 9, 13], [4, 3], [3, 2], [2, 1]),
+            ([1, 2, 8, 8], [2, 2], [2, 2], [0, 0]),
+            ([1, 1, 2, 3], [3, 3], [2, 2], [1, 1]),
+        ];
+        for (xs, k, s, p) in cases {
+            let n = xs.iter().product();
+            let mut v: Vec<f32> = host_values(n, 5, 3.0).iter().map(|x| x.round()).collect();
+            v[0] = -0.0;
+            v[n / 3] = f32::NAN;
+            v[n / 2] = f32::NEG_INFINITY;
+            v[n - 1] = f32::INFINITY;
+            let x = Tensor::<4>::from_data(TensorData::new(v, xs), &device);
+            let options = MaxPoolOptions::new(k).with_stride(s).with_padding(p);
+            let (y, dx) = with_grad(max_pool2d, &x, &options);
+            let (y_burn, dx_burn) = with_grad(burn::tensor::module::max_pool2d, &x, &options);
+            let same = |a: &[u32], b: &[u32]| {
+                a.iter().zip(b).all(|(&a, &b)| {
+                    a == b || (f32::from_bits(a).is_nan() && f32::from_bits(b).is_nan())
+                })
+            };
+            assert!(same(&y, &y_burn), "output x{xs:?} k{k:?} s{s:?} p{p:?}");
+            assert_eq!(dx, dx_burn, "gradient x{xs:?} k{k:?} s{s:?} p{p:?}");
+        }
+        // Without a tracked gradient the autodiff path gives the same values.
+        let x = values([1, 2, 9, 9], 3, 1.0, &device);
+        let options = MaxPoolOptions::new([3, 3]).with_stride([2, 2]).with_padding([1, 1]);
+        let ours = max_pool2d(x.clone(), options.clone());
+        assert_eq!(bits(ours), bits(burn::tensor::module::max_pool2d(x, options)));
+    }
+
     #[test]
     fn other_cases_are_left_to_burn() {
-        // Autodiff (the gradient needs burn's indices), dilation and ceil mode give burn's
-        // results through burn's operation.
-        let device = Device::flex().autodiff();
-        let x = values([1, 2, 9, 9], 3, 1.0, &device).require_grad();
-        let options = MaxPoolOptions::new([3, 3]).with_stride([2, 2]).with_padding([1, 1]);
-        let y = max_pool2d(x.clone(), options.clone());
-        let grads = y.sum().backward();
-        assert!(x.grad(&grads).is_some(), "the autodiff path keeps its gradient");
+        // Dilation and ceil mode give burn's results through burn's operation.
         let flex = Device::flex();
         let x = values([1, 2, 9, 9], 3, 1.0, &flex);
         for options in [

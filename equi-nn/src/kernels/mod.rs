@@ -10,7 +10,8 @@
 //!   gradient's products over patches built on the host.
 //! - [`group_norm`](mod@group_norm): GroupNorm forward and backward in one pass each.
 //! - [`elu`](mod@elu): ELU as one pass, differentiated by [`slope_op`].
-//! - [`max_pool`]: max pooling for inference in two vectorised passes, without the argmax.
+//! - [`max_pool`]: max pooling in two vectorised passes, without the argmax; its backward finds
+//!   each window's maximum again.
 //! - [`heap`]: [`keep_freed_memory`], the allocator setting that keeps tensor buffers off
 //!   fresh pages; a program calls it once at start.
 

@@ -5,8 +5,8 @@
 //! value, and an `i64` per output when a gradient is wanted); in the ResNet-18 trunk of Frame
 //! Averaging that was a seventh of an observation's inference. Here each plane is pooled along
 //! its rows first (`r[i][ow] = max_kw x[i][ow s + kw - p]`) and then along its columns
-//! (`y[oh][ow] = max_kh r[oh s + kh - p][ow]`), both passes over runs of `ow` (the column pass
-//! vectorises; the row pass does at stride 1, at stride 2 it stays scalar). The window's
+//! (`y[oh][ow] = max_kh r[oh s + kh - p][ow]`), both passes over runs of `ow` (at stride 2 the
+//! row pass reads every other value and stays scalar). The window's
 //! first maximum in burn's row-major order wins at both passes, so the output is burn's bit for
 //! bit (a NaN anywhere in a window gives NaN, a window of padding only gives `-inf`; tested).
 //!

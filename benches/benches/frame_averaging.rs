@@ -68,12 +68,14 @@ fn bench(c: &mut Criterion) {
     let ad = dev.clone().autodiff();
     // The stem's 3x3 stride-2 max pool in a training step at batch 64 (512 images of 64 x 38 x
     // 38), forward and input gradient: ours and burn's, side by side.
-    let stem = Tensor::<4>::random([512, 64, 38, 38], Distribution::Default, &ad).require_grad();
     let pool = MaxPoolOptions::new([3, 3]).with_stride([2, 2]).with_padding([1, 1]);
     let pools: [(&str, Pool); 2] =
         [("ours", equi_nn::kernels::max_pool2d), ("burn", burn::tensor::module::max_pool2d)];
     for (name, f) in pools {
         g.bench_function(format!("stem_pool_batch64_forward_backward_{name}"), |b| {
+            // Made here, so that the other rows do not pay for its 47 million values.
+            let stem = Tensor::<4>::random([512, 64, 38, 38], Distribution::Default, &ad);
+            let stem = stem.require_grad();
             b.iter(|| std::hint::black_box(f(stem.clone(), pool.clone()).sum().backward()))
         });
     }

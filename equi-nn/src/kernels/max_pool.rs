@@ -160,24 +160,13 @@ fn pool_run(line: &[f32], out: &mut [f32], kernel: usize, stride: usize, pad: us
     out.fill(f32::NEG_INFINITY);
     let n = line.len();
     for kw in 0..kernel {
-        for o in covered(n, out.len(), kw, stride, pad) {
+        // Outputs whose column `o stride + kw - pad` lies in `[0, n)`.
+        let lo = pad.saturating_sub(kw).div_ceil(stride);
+        let hi = if n + pad > kw { ((n + pad - kw - 1) / stride + 1).min(out.len()) } else { 0 };
+        for o in lo..hi {
             out[o] = pick(out[o], line[o * stride + kw - pad]);
         }
     }
-}
-
-/// The outputs `o < outputs` whose tap `kw` reads column `o stride + kw - pad` inside `[0, n)`.
-#[inline(always)]
-fn covered(
-    n: usize,
-    outputs: usize,
-    kw: usize,
-    stride: usize,
-    pad: usize,
-) -> std::ops::Range<usize> {
-    let lo = pad.saturating_sub(kw).div_ceil(stride);
-    let hi = if n + pad > kw { ((n + pad - kw - 1) / stride + 1).min(outputs) } else { 0 };
-    lo..hi.max(lo)
 }
 
 /// burn's update of a running maximum: a larger value or a NaN replaces it.

@@ -1,7 +1,7 @@
 //! Training batches: random windows of the demonstrations (Diffusion Policy's sampler), each
-//! image randomly cropped (and, with [`WindowBatches::with_rotation_augmentation`], turned about
-//! the gripper's axis: [`super::augment`]), as policy tensors. The batch of a step depends only on the seed and
-//! the step, so a resumed run sees the same data.
+//! image randomly cropped (and, with [`WindowBatches::with_rotation_augmentation`], turned
+//! about the gripper's axis: [`super::augment`]), as policy tensors. The batch of a step depends
+//! only on the seed and the step, so a resumed run sees the same data.
 
 use std::f64::consts::TAU;
 

@@ -1,7 +1,7 @@
 //! The paper's Pretrain + FA encoder on the CPU backend (flex): ResNet-18 trunk (GroupNorm)
 //! over the 8 rotations of a 76x76 crop, AttentionPool2d, regular Frame Averaging; inference
-//! also with the trunk's convolutions prepared (`PretrainedFaEncoder::prepare`), that trunk
-//! alone on 8 images, and its prepared layers that Winograd does not take (the 7x7 stem, the
+//! also with the trunk's convolutions prepared (`PretrainedFaEncoder::prepare`), the rotated
+//! copies and the attention pooling around the trunk, that trunk alone on 8 images, and its prepared layers that Winograd does not take (the 7x7 stem, the
 //! stride-2 3x3 and 1x1 layers) on their 8-image inputs; the stem's max pool in a training step,
 //! ours beside burn's.
 //! The `peers` bench times the same workloads against PyTorch in one run.
@@ -33,6 +33,14 @@ fn bench(c: &mut Criterion) {
     let prepared = enc.prepare();
     g.bench_function("inference_one_observation_prepared", |b| {
         b.iter(|| prepared.encode(one.clone()).unwrap().into_data())
+    });
+    // The two steps around the trunk: the 8 rotated copies of a crop, the pooling of their maps.
+    let crop = Tensor::<4>::random([1, 3, 76, 76], Distribution::Default, &dev);
+    g.bench_function("copies_8_rotations", |b| b.iter(|| enc.fa.copies(crop.clone()).into_data()));
+    let maps = Tensor::<4>::random([8, 512, 3, 3], Distribution::Default, &dev);
+    let attention = enc.fa.inner.attention.as_ref().expect("the default pooling");
+    g.bench_function("attention_pool_8_maps", |b| {
+        b.iter(|| attention.forward(maps.clone()).unwrap().into_data())
     });
     // The trunk alone on the 8 rotated copies, the PyTorch peer's workload.
     let copies = Tensor::<4>::random([8, 3, 76, 76], Distribution::Default, &dev);

@@ -15,7 +15,7 @@ use equi_core::{Group, GroupElement};
 
 use crate::encoder::{FeatureRepresentation, ImageEncoder};
 use crate::error::{NnError, Result};
-use crate::geometric_tensor::transform_image;
+use crate::geometric_tensor::transform_images;
 
 /// How the per-copy features are combined.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -55,10 +55,9 @@ impl<M: ImageEncoder> FrameAveraging<M> {
     /// The N copies `r^-k x`, stacked copy-major: `[N * B, C, H, W]`.
     pub fn copies(&self, x: Tensor<4>) -> Tensor<4> {
         let group = Group::cyclic(self.group_order).expect("checked in new");
-        let copies = (0..self.group_order)
-            .map(|k| transform_image(x.clone(), group, group.inverse(GroupElement::rotation(k))))
-            .collect();
-        Tensor::cat(copies, 0)
+        let elements: Vec<GroupElement> =
+            (0..self.group_order).map(|k| group.inverse(GroupElement::rotation(k))).collect();
+        transform_images(x, group, &elements)
     }
 }
 

@@ -4,6 +4,9 @@
 //! Rotations by multiples of 90 degrees and the flips are exact pixel permutations; other
 //! angles resample bilinearly about the image centre (zero padding), as escnn's tests do.
 
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex, OnceLock};
+
 use burn::tensor::module::conv2d;
 use burn::tensor::ops::{ConvOptions, GridSampleOptions, InterpolateMode};
 use burn::tensor::{Tensor, TensorData};
@@ -11,6 +14,7 @@ use equi_core::{Group, GroupElement};
 
 use crate::error::{NnError, Result};
 use crate::field_type::FieldType;
+use crate::kernels::{resample_copies, SourceMap};
 
 /// A burn tensor `[batch, field_type.size(), height, width]` and the type of its fields.
 #[derive(Clone, Debug)]
@@ -84,24 +88,87 @@ pub fn is_grid_symmetry(group: Group, g: GroupElement) -> bool {
 
 /// The image moved by `g`: `out(x) = in(g^-1 x)` (x = col - c, y = c - row).
 pub fn transform_image(x: Tensor<4>, group: Group, g: GroupElement) -> Tensor<4> {
+    transform_images(x, group, &[g])
+}
+
+/// `x` moved by each of `elements`, stacked element-major: `[E B, C, H', W']`, the
+/// concatenation of [`transform_image`] over them (one pass on flex, [`resample_copies`]).
+pub fn transform_images(x: Tensor<4>, group: Group, elements: &[GroupElement]) -> Tensor<4> {
+    let [_, _, h, w] = x.dims();
+    let maps: Option<Vec<Arc<SourceMap>>> =
+        elements.iter().map(|&g| cached_source_map(group, g, [h, w])).collect();
+    if let Some(moved) = maps.and_then(|m| resample_copies(&x, &m)) {
+        return moved;
+    }
+    Tensor::cat(elements.iter().map(|&g| moved_by_ops(x.clone(), group, g)).collect(), 0)
+}
+
+/// The quarter turns of a grid symmetry `g = r^k f^f`, which acts as: mirror x -> -x first, then
+/// k quarter turns counter-clockwise.
+fn quarter_turns(group: Group, g: GroupElement) -> usize {
+    (4.0 * group.angle(g) / (2.0 * std::f64::consts::PI)).round() as usize % 4
+}
+
+/// [`transform_image`] of burn's tensor operations.
+fn moved_by_ops(x: Tensor<4>, group: Group, g: GroupElement) -> Tensor<4> {
     if is_grid_symmetry(group, g) {
-        // g = r^k f^f acts as: mirror x -> -x first, then k quarter turns.
         let mut t = if g.reflection { x.flip([3]) } else { x };
-        let quarter = (4.0 * group.angle(g) / (2.0 * std::f64::consts::PI)).round() as usize % 4;
-        for _ in 0..quarter {
+        for _ in 0..quarter_turns(group, g) {
             // A quarter turn counter-clockwise: out[r][c] = in[c][W - 1 - r].
             t = t.swap_dims(2, 3).flip([2]);
         }
         return t;
     }
-    rotate_bilinear(x, group.action_matrix(g))
+    let [_, _, h, w] = x.dims();
+    bilinear_by_ops(x, sampling_grid(h, w, group.action_matrix(g)))
+}
+
+/// [`source_map`], built once per group element and image size (an encoder uses a few).
+fn cached_source_map(group: Group, g: GroupElement, size: [usize; 2]) -> Option<Arc<SourceMap>> {
+    type Maps = HashMap<(Group, GroupElement, [usize; 2]), Option<Arc<SourceMap>>>;
+    static MAPS: OnceLock<Mutex<Maps>> = OnceLock::new();
+    let mut maps = MAPS.get_or_init(Default::default).lock().unwrap_or_else(|e| e.into_inner());
+    maps.entry((group, g, size)).or_insert_with(|| source_map(group, g, size).map(Arc::new)).clone()
+}
+
+/// Where each pixel of an `h x w` image moved by `g` reads from, as [`moved_by_ops`] computes
+/// it; `None` for an odd number of quarter turns of a non-square image (its shape changes).
+fn source_map(group: Group, g: GroupElement, [h, w]: [usize; 2]) -> Option<SourceMap> {
+    if !is_grid_symmetry(group, g) {
+        return Some(SourceMap::bilinear(&sampling_grid(h, w, group.action_matrix(g)), [h, w]));
+    }
+    let quarters = quarter_turns(group, g);
+    if quarters % 2 == 1 && h != w {
+        return None;
+    }
+    // Output pixel (r, c) of each step reads pixel `src[r w + c]` of the original.
+    let mut src: Vec<u32> = (0..(h * w) as u32).collect();
+    if g.reflection {
+        src = (0..h * w).map(|p| src[p / w * w + w - 1 - p % w]).collect();
+    }
+    let (mut rows, mut cols) = (h, w);
+    for _ in 0..quarters {
+        // out[r][c] = in[c][cols - 1 - r] on a `rows x cols` image; the output is `cols x rows`.
+        src = (0..h * w).map(|p| src[p % rows * cols + cols - 1 - p / rows]).collect();
+        (rows, cols) = (cols, rows);
+    }
+    Some(SourceMap::Pixels(src))
 }
 
 /// Bilinear resampling `out(x) = in(A^-1 x)` about the image centre, zero outside.
 pub fn rotate_bilinear(x: Tensor<4>, a: nalgebra::Matrix2<f64>) -> Tensor<4> {
+    let [_, _, h, w] = x.dims();
+    let grid = sampling_grid(h, w, a);
+    match resample_copies(&x, &[Arc::new(SourceMap::bilinear(&grid, [h, w]))]) {
+        Some(turned) => turned,
+        None => bilinear_by_ops(x, grid),
+    }
+}
+
+/// Every image of `x` sampled at the same grid (`[H, W, 2]` flat) by burn's `grid_sample_2d`.
+fn bilinear_by_ops(x: Tensor<4>, grid: Vec<f32>) -> Tensor<4> {
     let [n, _, h, w] = x.dims();
-    let grid =
-        Tensor::<4>::from_data(TensorData::new(sampling_grid(h, w, a), [1, h, w, 2]), &x.device());
+    let grid = Tensor::<4>::from_data(TensorData::new(grid, [1, h, w, 2]), &x.device());
     sample_bilinear(x, grid.repeat_dim(0, n))
 }
 
@@ -172,5 +239,30 @@ mod tests {
         assert_eq!(err(image(&turned, 2), one), 0.0);
         let wrong = rotate_each(x, &[0.0; 2]).unwrap_err().to_string();
         assert!(wrong.contains("2 angles for a batch of 3"), "{wrong}");
+    }
+
+    #[test]
+    fn transform_images_is_burns_operations_bit_for_bit() {
+        let device = Device::flex();
+        let bits = |t: Tensor<4>| -> Vec<u32> {
+            t.into_data().try_to_vec::<f32>().unwrap().iter().map(|v| v.to_bits()).collect()
+        };
+        for (group, shape) in [
+            (Group::dihedral(8).unwrap(), [2, 3, 9, 9]),
+            (Group::dihedral(4).unwrap(), [1, 2, 5, 5]),
+            (Group::cyclic(8).unwrap(), [2, 1, 6, 8]),
+        ] {
+            let x = values(shape, 3, 1.0, &device);
+            let all = group.elements();
+            let square = shape[2] == shape[3];
+            // Quarter turns of a non-square image change its shape: one at a time there.
+            let batches: Vec<Vec<GroupElement>> =
+                if square { vec![all.clone()] } else { all.iter().map(|&g| vec![g]).collect() };
+            for elements in batches {
+                let ops = elements.iter().map(|&g| moved_by_ops(x.clone(), group, g)).collect();
+                let fast = transform_images(x.clone(), group, &elements);
+                assert_eq!(bits(fast), bits(Tensor::cat(ops, 0)), "{group} {elements:?}");
+            }
+        }
     }
 }

@@ -2,7 +2,10 @@
 //! embedding) with multi-head attention; the pooled token is projected to the output.
 //!
 //! `[B, C, H, W] -> [B, out]`; tokens `[mean, x_1 .. x_HW] + pos`, `q = W_q t_0`, `k = W_k t`,
-//! `v = W_v t`, per head `softmax(q k^T / sqrt(C / heads)) v`, then `c_proj`.
+//! `v = W_v t`, per head `softmax(q k^T / sqrt(C / heads)) v`, then `c_proj`. Computed per head as
+//! `W_v (sum_l a_l t_l) + b_v` with `a = softmax((W_k^T q) . t_l / sqrt(C / heads))` (the key
+//! bias adds one logit to every token, and the weights sum to 1), so that the keys and values of
+//! the tokens are never formed: a fifth of the multiplications on a 3x3 map.
 
 use burn::config::Config;
 use burn::module::{Module, Param};
@@ -89,12 +92,21 @@ impl AttentionPool2d {
         let t =
             Tensor::cat(vec![mean, tokens], 1) + self.positional_embedding.val().unsqueeze_dim(0);
         let (nh, dh) = (self.num_heads, c / self.num_heads);
-        let heads = |y: Tensor<3>, len: usize| y.reshape([b, len, nh, dh]).swap_dims(1, 2); // [B, h, len, dh]
-        let q = heads(self.q_proj.forward(t.clone().narrow(1, 0, 1)), 1) / (dh as f64).sqrt();
-        let k = heads(self.k_proj.forward(t.clone()), l);
-        let v = heads(self.v_proj.forward(t), l);
-        let att = softmax(q.matmul(k.swap_dims(2, 3)), 3); // [B, h, 1, L]
-        let o = att.matmul(v).swap_dims(1, 2).reshape([b, 1, c]);
+        // q [B, C] -> [heads, B, dh], scaled.
+        let q = self.q_proj.forward(t.clone().narrow(1, 0, 1).reshape([b, c]));
+        let q = q.reshape([b, nh, dh]).swap_dims(0, 1) / (dh as f64).sqrt();
+        // Per head, q.(W_k t + b_k) = (W_k^T q).t + q.b_k, and q.b_k is the same for every token.
+        let wk = self.k_proj.weight.val().reshape([c, nh, dh]).permute([1, 2, 0]); // [heads, dh, C]
+        let u = q.matmul(wk).swap_dims(0, 1); // [B, heads, C]
+        let att = softmax(u.matmul(t.clone().swap_dims(1, 2)), 2); // [B, heads, L]
+                                                                   // The weights sum to 1: sum_l a_l (W_v t_l + b_v) = W_v (sum_l a_l t_l) + b_v.
+        let pooled = att.matmul(t).swap_dims(0, 1); // [heads, B, C]
+        let wv = self.v_proj.weight.val().reshape([c, nh, dh]).swap_dims(0, 1); // [heads, C, dh]
+        let mut o = pooled.matmul(wv); // [heads, B, dh]
+        if let Some(bias) = &self.v_proj.bias {
+            o = o + bias.val().reshape([nh, 1, dh]);
+        }
+        let o = o.swap_dims(0, 1).reshape([b, 1, c]);
         Ok(self.c_proj.forward(o).reshape([b as i64, -1]))
     }
 }

@@ -12,6 +12,8 @@
 //! - [`elu`](mod@elu): ELU as one pass, differentiated by [`slope_op`].
 //! - [`max_pool`]: max pooling in two vectorised passes, without the argmax; its backward finds
 //!   each window's maximum again.
+//! - [`resample`]: the copies of an image batch under several pixel permutations or bilinear
+//!   grid samples, in one pass.
 //! - [`heap`]: [`keep_freed_memory`], the allocator setting that keeps tensor buffers off
 //!   fresh pages; a program calls it once at start.
 
@@ -25,6 +27,7 @@ pub mod group_norm;
 pub mod heap;
 pub mod max_pool;
 pub mod prepared_conv;
+pub mod resample;
 pub mod slope;
 pub mod tiled_conv;
 pub mod weight_grad;
@@ -39,6 +42,7 @@ pub use group_norm::group_norm;
 pub use heap::keep_freed_memory;
 pub use max_pool::max_pool2d;
 pub use prepared_conv::{PreparedConv2d, PreparedConvs};
+pub use resample::{resample_copies, SourceMap};
 pub use slope::slope_op;
 
 /// Whether `device` is a CPU backend (flex or ndarray, with or without autodiff), where host

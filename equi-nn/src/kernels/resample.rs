@@ -4,7 +4,8 @@
 //! burn-flex's `grid_sample_2d` walks every output pixel on one thread and, per channel, turns
 //! its grid point into the four taps and weights again; a quarter turn built of `swap_dims` and
 //! `flip` is copied strided when the copies are concatenated. Here each copy's taps are found
-//! once per call and applied to every plane, the planes split over the threads. The bilinear
+//! once (callers keep its [`SourceMap`]) and applied to every plane, the planes split over the
+//! threads. The bilinear
 //! arithmetic is burn-flex's, step for step (f64 weights and sums, one rounding to f32), so the
 //! result is its `grid_sample_2d` (align_corners, zero padding) bit for bit; a permutation is a
 //! copy. Tracked autodiff tensors, other backends and dtypes are left to burn's operations.
@@ -22,8 +23,8 @@ pub enum SourceMap {
     Bilinear(Vec<Taps>),
 }
 
-/// The four bilinear taps of one output pixel: `(x0, y0), (x0, y1), (x1, y0), (x1, y1)`, each an
-/// input pixel index or `None` outside the image, and their weights.
+/// The four bilinear taps of one output pixel, `(x0, y0), (x0, y1), (x1, y0), (x1, y1)`: each an
+/// input pixel index, whether it lies inside the image (a tap outside reads 0), and its weight.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Taps {
     index: [u32; 4],

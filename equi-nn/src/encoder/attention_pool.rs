@@ -95,14 +95,16 @@ impl AttentionPool2d {
         // q [B, C] -> [heads, B, dh], scaled.
         let q = self.q_proj.forward(t.clone().narrow(1, 0, 1).reshape([b, c]));
         let q = q.reshape([b, nh, dh]).swap_dims(0, 1) / (dh as f64).sqrt();
-        // Per head, q.(W_k t + b_k) = (W_k^T q).t + q.b_k, and q.b_k is the same for every token.
-        let wk = self.k_proj.weight.val().reshape([c, nh, dh]).permute([1, 2, 0]); // [heads, dh, C]
-        let u = q.matmul(wk).swap_dims(0, 1); // [B, heads, C]
-        let att = softmax(u.matmul(t.clone().swap_dims(1, 2)), 2); // [B, heads, L]
-                                                                   // The weights sum to 1: sum_l a_l (W_v t_l + b_v) = W_v (sum_l a_l t_l) + b_v.
-        let pooled = att.matmul(t).swap_dims(0, 1); // [heads, B, C]
-        let wv = self.v_proj.weight.val().reshape([c, nh, dh]).swap_dims(0, 1); // [heads, C, dh]
-        let mut o = pooled.matmul(wv); // [heads, B, dh]
+        // Per head, q.(W_k t + b_k) = (W_k^T q).t + q.b_k, and q.b_k is the same for every token:
+        // W_k^T per head [heads, dh, C], u [B, heads, C], the attention weights [B, heads, L].
+        let wk = self.k_proj.weight.val().reshape([c, nh, dh]).permute([1, 2, 0]);
+        let u = q.matmul(wk).swap_dims(0, 1);
+        let att = softmax(u.matmul(t.clone().swap_dims(1, 2)), 2);
+        // They sum to 1: sum_l a_l (W_v t_l + b_v) = W_v (sum_l a_l t_l) + b_v, with the pooled
+        // tokens [heads, B, C], W_v per head [heads, C, dh] and the heads' outputs [heads, B, dh].
+        let pooled = att.matmul(t).swap_dims(0, 1);
+        let wv = self.v_proj.weight.val().reshape([c, nh, dh]).swap_dims(0, 1);
+        let mut o = pooled.matmul(wv);
         if let Some(bias) = &self.v_proj.bias {
             o = o + bias.val().reshape([nh, 1, dh]);
         }

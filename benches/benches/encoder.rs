@@ -1,7 +1,8 @@
 //! The paper's C8 equivariant encoder (1.33 M parameters, 3x76x76) on the CPU backend (flex):
 //! a training step (forward + backward) at batch 64 and inference of one image through
 //! the equivariant modules, through the exported plain-burn form (filters expanded once) and
-//! through the prepared export (its 3x3 layers' Winograd filters transformed once as well).
+//! through the prepared export (its 3x3 layers' Winograd filters transformed once as well), in
+//! f32 and with bfloat16 Winograd products.
 //! The `peers` bench times the same workloads against e2cnn + PyTorch in one run.
 
 use std::time::Duration;
@@ -9,6 +10,7 @@ use std::time::Duration;
 use burn::tensor::{Device, Distribution, Tensor};
 use criterion::{criterion_group, criterion_main, Criterion};
 use equi_nn::encoder::{EquiResNetEncoderConfig, ImageEncoder};
+use equi_nn::kernels::HostWeights;
 
 fn bench(c: &mut Criterion) {
     equi_nn::kernels::keep_freed_memory();
@@ -28,6 +30,10 @@ fn bench(c: &mut Criterion) {
     let prepared = exported.prepare();
     g.bench_function("inference_batch1_prepared", |b| {
         b.iter(|| prepared.forward(one.clone()).into_data())
+    });
+    let bf16 = exported.prepare().with_host_weights(HostWeights::Bf16);
+    g.bench_function("inference_batch1_prepared_bf16", |b| {
+        b.iter(|| bf16.forward(one.clone()).into_data())
     });
     let ad = dev.clone().autodiff();
     let train = EquiResNetEncoderConfig::new().init(&ad).unwrap();

@@ -1,6 +1,7 @@
 //! The paper's Pretrain + FA encoder on the CPU backend (flex): ResNet-18 trunk (GroupNorm)
 //! over the 8 rotations of a 76x76 crop, AttentionPool2d, regular Frame Averaging; inference
-//! also with the trunk's convolutions prepared (`PretrainedFaEncoder::prepare`), the rotated
+//! also with the trunk's convolutions prepared (`PretrainedFaEncoder::prepare`; f32 and
+//! bfloat16 Winograd products), the rotated
 //! copies and the attention pooling around the trunk, that trunk alone on 8 images, and its
 //! prepared layers that Winograd does not take (the 7x7 stem, the stride-2 3x3 and 1x1 layers)
 //! on their 8-image inputs; the stem's max pool in a training step, ours beside burn's.
@@ -14,7 +15,7 @@ use burn::tensor::ops::MaxPoolOptions;
 use burn::tensor::{Device, Distribution, Tensor};
 use criterion::{criterion_group, criterion_main, Criterion};
 use equi_nn::encoder::{ImageEncoder, PretrainedFaEncoderConfig, ResNetConfig};
-use equi_nn::kernels::PreparedConvs;
+use equi_nn::kernels::{HostWeights, PreparedConvs};
 
 /// A max pooling, as `equi_nn::kernels::max_pool2d` and burn's `max_pool2d` are.
 type Pool = fn(Tensor<4>, MaxPoolOptions<2>) -> Tensor<4>;
@@ -34,6 +35,10 @@ fn bench(c: &mut Criterion) {
     g.bench_function("inference_one_observation_prepared", |b| {
         b.iter(|| prepared.encode(one.clone()).unwrap().into_data())
     });
+    let bf16 = enc.prepare().with_host_weights(HostWeights::Bf16);
+    g.bench_function("inference_one_observation_prepared_bf16", |b| {
+        b.iter(|| bf16.encode(one.clone()).unwrap().into_data())
+    });
     // The two steps around the trunk: the 8 rotated copies of a crop, the pooling of their maps.
     let crop = Tensor::<4>::random([1, 3, 76, 76], Distribution::Default, &dev);
     g.bench_function("copies_8_rotations", |b| b.iter(|| enc.fa.copies(crop.clone()).into_data()));
@@ -48,6 +53,10 @@ fn bench(c: &mut Criterion) {
     let convs = resnet.prepare();
     g.bench_function("trunk_8_images_prepared", |b| {
         b.iter(|| resnet.prepared_trunk(&convs, copies.clone()).into_data())
+    });
+    let bf16 = resnet.prepare().with_host_weights(HostWeights::Bf16);
+    g.bench_function("trunk_8_images_prepared_bf16", |b| {
+        b.iter(|| resnet.prepared_trunk(&bf16, copies.clone()).into_data())
     });
     {
         // (name, input, output channels, kernel, stride, padding).

@@ -8,6 +8,7 @@ use burn::tensor::{Device, Distribution, Tensor};
 use equi_core::{Group, GroupElement, IrrepId, Representation};
 use equi_nn::encoder::{EquiResNetEncoderConfig, ImageEncoder};
 use equi_nn::geometric_tensor::{is_grid_symmetry, transform_image};
+use equi_nn::kernels::HostWeights;
 use equi_nn::{
     FieldType, GeometricTensor, GroupPooling, NnError, Nonlinearity, PointwiseMaxPool,
     PointwiseNonlinearity, R2ConvConfig,
@@ -203,14 +204,21 @@ fn paper_encoder_prepared_export_matches() {
     let exported = enc.export();
     let plain = exported.encode(x.clone()).unwrap();
     let prepared = exported.prepare();
-    let err = rel_err_2d(prepared.encode(x).unwrap(), plain.clone());
+    let err = rel_err_2d(prepared.encode(x.clone()).unwrap(), plain.clone());
     // Winograd's transforms round differently from the direct product. The weights and the
     // image come from burn's shared random stream, which this binary's tests draw from in any
     // order: over such draws the two exports differed by 5.6e-7 to 1.2e-6 of the largest feature.
     assert!(err < 1e-5, "prepared export differs from the export by {err:.2e}");
-    let err = rel_err_2d(plain, y);
+    let err = rel_err_2d(plain.clone(), y);
     assert!(err < 1e-5, "export differs by {err:.2e}");
     assert_eq!((exported.output(), prepared.output()), (enc.output(), enc.output()));
+    // bfloat16 Winograd products: the features move by the operands' rounding (3.9e-3 here),
+    // and are equivariant to that rounding under the exact elements (2.9e-3).
+    let bf16 = exported.prepare().with_host_weights(HostWeights::Bf16);
+    let err = rel_err_2d(bf16.encode(x.clone()).unwrap(), plain.clone());
+    assert!(err < 1e-2, "bf16 products differ by {err:.2e}");
+    let err = encoder_equivariance_error(&bf16, &x);
+    assert!(err < 1e-2, "bf16 products: equivariance error {err:.2e}");
     for e in [
         exported.encode(random([1, 3, 72, 76], &dev)),
         prepared.encode(random([1, 1, 76, 76], &dev)),
@@ -268,7 +276,7 @@ fn keypoints_are_regular_fields_and_their_export_matches() {
 /// `(g, encode(g x), g encode(x))` for the exact elements g of C8, features as `[B, C, 1, 1]`
 /// regular fields.
 fn transformed_features(
-    enc: &equi_nn::encoder::EquiResNetEncoder,
+    enc: &impl ImageEncoder,
     x: &Tensor<4>,
 ) -> Vec<(GroupElement, Tensor<4>, Tensor<4>)> {
     let group = Group::cyclic(8).unwrap();
@@ -287,7 +295,7 @@ fn transformed_features(
 }
 
 /// `max over the exact elements g of |encode(g x) - g encode(x)| / |encode(x)|`.
-fn encoder_equivariance_error(enc: &equi_nn::encoder::EquiResNetEncoder, x: &Tensor<4>) -> f32 {
+fn encoder_equivariance_error(enc: &impl ImageEncoder, x: &Tensor<4>) -> f32 {
     transformed_features(enc, x)
         .into_iter()
         .map(|(_, lhs, rhs)| rel_err(lhs, rhs))

@@ -14,19 +14,10 @@
 //! widened to f32 (exact: a bfloat16 is the top half of an f32) before its products, which
 //! stay f32.
 
-use burn::config::Config;
 use burn::tensor::bf16;
 use rayon::prelude::*;
 
-/// The precision of the host copy of a weight that the few-column product reads (batch-1
-/// sampling on a CPU device). Training, wide products and other devices use the f32 tensor.
-#[derive(Config, Debug, Copy, PartialEq, Eq)]
-pub enum HostWeights {
-    /// The weights as trained.
-    F32,
-    /// Each weight rounded to the nearest bfloat16 (8 significant bits): half the bytes read.
-    Bf16,
-}
+pub use equi_nn::kernels::HostWeights;
 
 /// Widest `N` the packed product takes; wider products go to the general GEMM.
 pub const MAX_SKINNY_N: usize = 32;

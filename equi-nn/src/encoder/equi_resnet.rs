@@ -32,7 +32,7 @@ use super::{FeatureRepresentation, ImageEncoder};
 use crate::error::NnError;
 use crate::field_type::FieldType;
 use crate::geometric_tensor::GeometricTensor;
-use crate::kernels::{forward_conv2d, PreparedConvs};
+use crate::kernels::{forward_conv2d, HostWeights, PreparedConvs};
 use crate::normalization::InnerBatchNorm;
 use crate::pointwise::{Nonlinearity, PointwiseNonlinearity};
 use crate::pooling::PointwiseMaxPool;
@@ -464,6 +464,12 @@ impl PreparedEquiResNet<'_> {
     /// `[B, C, H, W] -> [B, features]`, the function of [`ExportedEquiResNet::forward`].
     pub fn forward(&self, images: Tensor<4>) -> Tensor<2> {
         self.exported.forward_with(images, &|conv, x| self.convs.forward(conv, x))
+    }
+
+    /// The same encoder with its Winograd layers' products in `precision`
+    /// ([`PreparedConvs::with_host_weights`]).
+    pub fn with_host_weights(self, precision: HostWeights) -> Self {
+        Self { convs: self.convs.with_host_weights(precision), ..self }
     }
 }
 

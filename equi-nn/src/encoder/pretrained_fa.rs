@@ -16,7 +16,7 @@ use super::spatial_softmax::SpatialSoftmax;
 use super::{FeatureRepresentation, ImageEncoder};
 use crate::error::NnError;
 use crate::frame_averaging::{FrameAveraging, FrameAveragingMode};
-use crate::kernels::PreparedConvs;
+use crate::kernels::{HostWeights, PreparedConvs};
 
 /// How the trunk's feature map is pooled.
 #[derive(Config, Debug, Copy, PartialEq, Eq)]
@@ -245,6 +245,16 @@ impl ImageEncoder for PreparedTrunk<'_> {
 pub struct PreparedFaEncoder<'a> {
     encoder: &'a PretrainedFaEncoder,
     trunk: PreparedTrunk<'a>,
+}
+
+impl PreparedFaEncoder<'_> {
+    /// The same encoder with its trunk's Winograd products in `precision`
+    /// ([`PreparedConvs::with_host_weights`]).
+    pub fn with_host_weights(self, precision: HostWeights) -> Self {
+        let PreparedTrunk { trunk, convs } = self.trunk;
+        let trunk = PreparedTrunk { trunk, convs: convs.with_host_weights(precision) };
+        Self { trunk, ..self }
+    }
 }
 
 impl ImageEncoder for PreparedFaEncoder<'_> {

@@ -12,7 +12,7 @@ use super::resnet::{ResNet, ResNetConfig};
 use super::spatial_softmax::SpatialSoftmax;
 use super::{FeatureRepresentation, ImageEncoder};
 use crate::error::NnError;
-use crate::kernels::PreparedConvs;
+use crate::kernels::{HostWeights, PreparedConvs};
 
 /// Configuration of a [`ResNetCnnEncoder`]; the defaults are Diffusion Policy's.
 #[derive(Config, Debug)]
@@ -130,6 +130,14 @@ impl ImageEncoder for ResNetCnnEncoder {
 pub struct PreparedCnnEncoder<'a> {
     encoder: &'a ResNetCnnEncoder,
     convs: PreparedConvs<'a>,
+}
+
+impl PreparedCnnEncoder<'_> {
+    /// The same encoder with its Winograd layers' products in `precision`
+    /// ([`PreparedConvs::with_host_weights`]).
+    pub fn with_host_weights(self, precision: HostWeights) -> Self {
+        Self { convs: self.convs.with_host_weights(precision), ..self }
+    }
 }
 
 impl ImageEncoder for PreparedCnnEncoder<'_> {

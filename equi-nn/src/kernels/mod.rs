@@ -6,7 +6,7 @@
 //! - [`conv2d`](mod@conv2d): convolution with a backward of matrix products; [`winograd`]: its
 //!   3x3 stride-1 forward (and input gradient) in 4/9 of the multiplications; [`tiled_conv`]:
 //!   the other forwards without im2col's full copy; [`prepared_conv`]: a layer's forward with
-//!   its weights laid out once, for inference; [`weight_grad`](mod@weight_grad): the weight
+//!   its weights laid out once, for inference, in f32 or bfloat16 ([`HostWeights`]); [`weight_grad`](mod@weight_grad): the weight
 //!   gradient's products over patches built on the host.
 //! - [`group_norm`](mod@group_norm): GroupNorm forward and backward in one pass each.
 //! - [`elu`](mod@elu): ELU as one pass, differentiated by [`slope_op`].
@@ -25,6 +25,7 @@ pub mod conv2d;
 pub mod elu;
 pub mod group_norm;
 pub mod heap;
+pub mod host_weights;
 pub mod max_pool;
 pub mod prepared_conv;
 pub mod resample;
@@ -40,6 +41,7 @@ pub use conv2d::{conv2d, forward_conv2d};
 pub use elu::elu;
 pub use group_norm::group_norm;
 pub use heap::keep_freed_memory;
+pub use host_weights::HostWeights;
 pub use max_pool::max_pool2d;
 pub use prepared_conv::{PreparedConv2d, PreparedConvs};
 pub use resample::{resample_copies, SourceMap};

@@ -17,6 +17,8 @@
 //!   With more positions im2col is faster (its patches are runs of NHWC values).
 //!
 //! Everything else, and every other backend, is [`forward_conv2d`].
+//!
+//! [`PreparedConvs::with_host_weights`] puts the Winograd layers' products in bfloat16.
 
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{backend_extension, Backend, Flex, TensorMetadata};
@@ -26,7 +28,7 @@ use burn::tensor::{Shape, Tensor, TensorData};
 use rayon::prelude::*;
 
 use super::conv2d::options_of;
-use super::{forward_conv2d, plain_flex_f32, values_of, winograd};
+use super::{forward_conv2d, plain_flex_f32, values_of, winograd, HostWeights};
 
 /// One layer's prepared Winograd filters, bias and options.
 #[derive(Debug, Clone)]
@@ -245,6 +247,17 @@ impl<'a> PreparedConvs<'a> {
         Self { convs: convs.into_iter().map(PreparedConv2d::new).collect() }
     }
 
+    /// The same layers with their Winograd products in `precision`
+    /// ([`winograd::Filters::into_bf16`] for [`HostWeights::Bf16`]); the other layers stay f32.
+    pub fn with_host_weights(mut self, precision: HostWeights) -> Self {
+        if precision == HostWeights::Bf16 {
+            for layer in self.convs.iter_mut().filter_map(|c| c.winograd.as_mut()) {
+                layer.filters = layer.filters.clone().into_bf16();
+            }
+        }
+        self
+    }
+
     /// `conv`'s prepared forward; [`forward_conv2d`] for a layer that was not prepared.
     pub fn forward(&self, conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
         match self.convs.iter().find(|p| std::ptr::eq(p.conv, conv)) {
@@ -310,6 +323,34 @@ mod tests {
                 assert!(e < 1e-5, "{xs:?} k{k} s{st} p{p}: {e:.2e}");
             }
             assert_eq!(prepared.winograd.is_some(), winograd);
+        }
+    }
+
+    /// With bfloat16 products the Winograd layers move by the rounding of their operands (8
+    /// significant bits) and no further; the other layers keep their bits.
+    #[test]
+    fn bf16_products_stay_within_their_rounding() {
+        let device = Device::flex();
+        // Winograd at the paper's widths (a 24 px, the 18 and 9 px maps), an odd channel
+        // count (3.6e-3 to 4.5e-3 of the largest output); im2col.
+        let cases = [
+            ([1, 64, 24, 24], 64, 3, 1e-2),
+            ([1, 256, 18, 18], 256, 3, 1e-2),
+            ([1, 512, 9, 9], 512, 3, 1e-2),
+            ([2, 65, 7, 7], 67, 3, 1e-2),
+            ([1, 3, 16, 16], 16, 5, 0.0),
+        ];
+        for (xs, c_out, k, tolerance) in cases {
+            let conv = Conv2dConfig::new([xs[1], c_out], [k, k])
+                .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+                .init(&device);
+            let x = values(xs, 9, 1.0, &device);
+            let expected = host(forward_conv2d(&conv, x.clone()));
+            let prepared = PreparedConvs::new([&conv]).with_host_weights(HostWeights::Bf16);
+            let got = host(prepared.forward(&conv, x));
+            let e = max_rel(&got, &expected);
+            assert!(e <= tolerance, "{xs:?} -> {c_out}: {e:.2e} against {tolerance:.1e}");
+            assert_eq!(e > 0.0, tolerance > 0.0, "{xs:?}: rounded where Winograd runs only");
         }
     }
 

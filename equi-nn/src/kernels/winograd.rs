@@ -19,6 +19,7 @@ use std::ops::Range;
 
 use super::Shared;
 
+mod bf16;
 mod weight_grad;
 pub use weight_grad::{conv2d_weight_grad, grad_applies};
 
@@ -113,9 +114,16 @@ fn avx2() -> bool {
 /// exported encoder at inference) keeps one and calls [`conv2d_with`].
 #[derive(Debug, Clone)]
 pub struct Filters {
-    u: Vec<f32>,
+    u: Operands,
     c_out: usize,
     c_in: usize,
+}
+
+/// The transformed filters as the products read them.
+#[derive(Debug, Clone)]
+enum Operands {
+    F32(Vec<f32>),
+    Bf16(bf16::Bf16Filters),
 }
 
 impl Filters {
@@ -134,7 +142,19 @@ impl Filters {
             }
             filter_row(w, c_out, c_in, o, dst)
         });
-        Self { u, c_out, c_in }
+        Self { u: Operands::F32(u), c_out, c_in }
+    }
+
+    /// The same filters with the products in bfloat16: each transformed input and filter value
+    /// rounded to 8 significant bits, the sums in f32 (an error of a few 1e-3 of the largest
+    /// output, against 1e-6 in f32). On AVX512-BF16 the products do twice the multiply-adds per
+    /// instruction and read half the bytes of filters.
+    pub fn into_bf16(self) -> Self {
+        let u = match self.u {
+            Operands::F32(u) => Operands::Bf16(bf16::Bf16Filters::new(&u, self.c_out, self.c_in)),
+            bf16 => bf16,
+        };
+        Self { u, ..self }
     }
 
     /// `[C_out, C_in, 3, 3]`: the shape of the filters these were transformed from.
@@ -195,7 +215,7 @@ pub fn conv2d_with(
     options: &ConvOptions<2>,
 ) -> Vec<f32> {
     let [batch, c_in, _, _] = x_shape;
-    let (c_out, u) = (filters.c_out, &filters.u);
+    let c_out = filters.c_out;
     assert_eq!(c_in, filters.c_in, "input channels against the filters'");
     let layer = Layer::new(x_shape, c_out, options.padding[0].0);
     let mut out = vec![0f32; batch * c_out * layer.ho * layer.wo];
@@ -212,7 +232,10 @@ pub fn conv2d_with(
             let strip = Strip { tiles: (r1 - r0) * layer.tx, stride: (r1 - r0) * layer.tx + L };
             let (v, m) = (&mut v[..c_in * E * strip.stride], &mut m[..c_out * E * strip.stride]);
             input_tiles(x, &layer, r0..r1, strip, v);
-            products(v, u, strip, c_in, c_out, m);
+            match &filters.u {
+                Operands::F32(u) => products(v, u, strip, c_in, c_out, m),
+                Operands::Bf16(u) => u.products(v, strip, c_in, c_out, m),
+            }
             // SAFETY: the chunks' tile rows are disjoint, and so are the output rows they write.
             output_tiles(m, dst, &layer, r0..r1, strip, bias);
         },

@@ -156,6 +156,15 @@ fn encoder_rows(python: &Path, scripts: &Path, unet_py: &Path, rows: &mut Vec<Ro
         1.0,
         laid_out,
     ));
+    let bf16 = exported.prepare().with_host_weights(HostWeights::Bf16);
+    timed.push(Timed::new(
+        "C8 encoder: inference, batch 1, weights laid out once, bf16 Winograd products",
+        "equi_enc_infer_b1_ms",
+        1.0,
+        median_ms(2, 10, || {
+            bf16.forward(one.clone()).into_data();
+        }),
+    ));
 
     let ad = dev.clone().autodiff();
     let train = EquiResNetEncoderConfig::new().init(&ad).unwrap();
@@ -190,6 +199,15 @@ fn encoder_rows(python: &Path, scripts: &Path, unet_py: &Path, rows: &mut Vec<Ro
         1.0,
         fa_laid_out,
     ));
+    let fa_bf16 = fa_enc.prepare().with_host_weights(HostWeights::Bf16);
+    timed.push(Timed::new(
+        "FA8 encoder (peer: trunk alone): one observation, laid out once, bf16 Winograd products",
+        "resnet18_fa8_infer_b1_ms",
+        1.0,
+        median_ms(2, 10, || {
+            fa_bf16.encode(obs.clone()).unwrap().into_data();
+        }),
+    ));
     // The peer's own workload: the trunk alone on 8 images (its BatchNorm at eval; here the
     // paper's GroupNorm, which also computes each map's statistics).
     let trunk = ResNetConfig::group_norm_trunk(64, [2, 2, 2, 2]).init(&dev).unwrap();
@@ -197,6 +215,15 @@ fn encoder_rows(python: &Path, scripts: &Path, unet_py: &Path, rows: &mut Vec<Ro
     let copies = Tensor::<4>::random([8, 3, 76, 76], Distribution::Default, &dev);
     timed.push(Timed::new(
         "FA8 ResNet-18: the trunk alone on 8 images, weights laid out once",
+        "resnet18_fa8_infer_b1_ms",
+        1.0,
+        median_ms(2, 10, || {
+            trunk.prepared_trunk(&convs, copies.clone()).into_data();
+        }),
+    ));
+    let convs = trunk.prepare().with_host_weights(HostWeights::Bf16);
+    timed.push(Timed::new(
+        "FA8 ResNet-18: the trunk alone on 8 images, laid out once, bf16 Winograd products",
         "resnet18_fa8_infer_b1_ms",
         1.0,
         median_ms(2, 10, || {
@@ -228,8 +255,8 @@ fn train_step_ms(encoder: &impl ImageEncoder, ad: &Device, reps: usize) -> f64 {
 enum Weights {
     /// Laid out per chunk, as a lone `sample_horizon` call does.
     PerChunk,
-    /// The encoder and the U-Net laid out once for every chunk, as `serve` does, the U-Net in
-    /// this precision.
+    /// The encoder and the U-Net laid out once for every chunk, as `serve` does, the U-Net's
+    /// weights and the encoder's Winograd products in this precision.
     Once(HostWeights),
 }
 
@@ -267,7 +294,7 @@ fn chunk_rows(python: &Path, scripts: &Path, unet_py: &Path, rows: &mut Vec<Row>
         };
         let noise: Vec<Tensor<3>> = (0..policy.noised_steps()).map(|_| draw(batch)).collect();
         let exported = policy.encoder.export();
-        let encoder = exported.prepare();
+        let encoder = exported.prepare().with_host_weights(precision);
         let unet = UnetConvs::of(&policy.unet).unwrap().with_host_weights(precision);
         let weights = SamplingWeights { unet, encoder: &encoder };
         median_ms(warm, reps, || {
@@ -286,7 +313,9 @@ fn chunk_rows(python: &Path, scripts: &Path, unet_py: &Path, rows: &mut Vec<Row>
     let once = chunk(&ddim, 1, Weights::Once(HostWeights::F32), 1, 3);
     row("paper-size chunk, DDIM-16, batch 1, weights laid out once (as served)", b1, once);
     let bf16 = chunk(&ddim, 1, Weights::Once(HostWeights::Bf16), 1, 3);
-    row("paper-size chunk, DDIM-16, batch 1, bf16 U-Net weights laid out once", b1, bf16);
+    let label =
+        "paper-size chunk, DDIM-16, batch 1, laid out once, bf16 U-Net and encoder products";
+    row(label, b1, bf16);
     let ddpm100 = chunk(&ddpm, 1, Weights::PerChunk, 1, 1);
     row("paper-size chunk, DDPM-100, batch 1", "ddpm100_b1_s", ddpm100);
     for batch in [8, 50] {
@@ -313,9 +342,11 @@ fn chunk_rows(python: &Path, scripts: &Path, unet_py: &Path, rows: &mut Vec<Row>
     }
     // What bf16 weights change: the same observation and noise through both.
     let (o, x) = (obs(1), draw(1));
+    let exported = ddim.encoder.export();
     let sample = |precision| {
         let unet = UnetConvs::of(&ddim.unet).unwrap().with_host_weights(precision);
-        let weights = SamplingWeights { unet, encoder: &ddim.encoder };
+        let encoder = exported.prepare().with_host_weights(precision);
+        let weights = SamplingWeights { unet, encoder: &encoder };
         let y = ddim.sample_horizon_with(&weights, &o, x.clone(), &[], 1).unwrap();
         y.into_data().as_slice::<f32>().unwrap().to_vec()
     };
@@ -323,8 +354,8 @@ fn chunk_rows(python: &Path, scripts: &Path, unet_py: &Path, rows: &mut Vec<Row>
     let diff = a.iter().zip(&b).map(|(p, q)| (p - q).abs()).fold(0f32, f32::max);
     let range = a.iter().map(|v| v.abs()).fold(0f32, f32::max);
     notes.push(format!(
-        "bf16 against f32 U-Net weights, one DDIM-16 chunk of the randomly initialised paper-size \
-         policy: largest action difference {diff:.2e} (largest action magnitude {range:.2})"
+        "bf16 against f32 U-Net weights and encoder products, one DDIM-16 chunk of the randomly \
+         initialised paper-size policy: largest action difference {diff:.2e} (largest action magnitude {range:.2})"
     ));
     notes
 }

@@ -422,6 +422,11 @@ impl<E: ImageEncoder + Module> DiffusionPolicy<E> {
         self.sample_horizon_with(weights, obs, x, &step_noise, parts)
     }
 
+    /// The precision of the host weights sampling reads ([`DiffusionPolicyConfig::host_weights`]).
+    pub fn host_weights(&self) -> HostWeights {
+        self.host_weights
+    }
+
     /// The U-Net's weights as sampling lays them out: `UnetConvs::of(&self.unet)` with the
     /// configured [`HostWeights`].
     pub fn unet_convs(&self) -> crate::Result<UnetConvs> {

@@ -195,7 +195,7 @@ def main():
     env_steps = sum(lengths)
     summary = {
         "task": task,
-        "policy": {k2: meta.get(k2) for k2 in ("method", "checkpoint", "checkpoint_step", "sampler", "unet_weights", "n_obs_steps", "n_action_steps")},
+        "policy": {k2: meta.get(k2) for k2 in ("method", "checkpoint", "checkpoint_step", "sampler", "precision", "n_obs_steps", "n_action_steps")},
         "trained_on": (meta.get("trained_on") or {}).get("path"),
         "image_size": size,
         "eye_in_hand_fovy": fovy,

@@ -138,18 +138,20 @@ pub enum SamplerKind {
     Ddim,
 }
 
-/// The precision of the U-Net weights that batch-1 sampling reads on a CPU device.
+/// The precision of the weights that sampling on a CPU device reads: the U-Net's at batch 1
+/// and 2, and the prepared encoder's Winograd products.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize, ValueEnum)]
 #[serde(rename_all = "kebab-case")]
-pub enum UnetWeights {
+pub enum Precision {
     /// As trained.
     #[default]
     F32,
-    /// Rounded to bfloat16: half the bytes read per denoising step.
+    /// Rounded to bfloat16: half the bytes read per denoising step, and the encoder's 3x3
+    /// products in bfloat16 pairs (its features within 1e-2 of f32's).
     Bf16,
 }
 
-impl UnetWeights {
+impl Precision {
     /// The diffusion crate's setting.
     pub fn host_weights(self) -> diffusion::kernels::HostWeights {
         match self {
@@ -314,9 +316,9 @@ pub struct RunConfig {
     pub sampler: SamplerKind,
     /// DDIM steps.
     pub ddim_steps: usize,
-    /// The U-Net weights batch-1 sampling reads; older configurations read f32.
-    #[serde(default)]
-    pub unet_weights: UnetWeights,
+    /// The weights sampling reads ([`Precision`]); older configurations read f32.
+    #[serde(default, alias = "unet_weights")]
+    pub precision: Precision,
     /// Backend.
     pub device: DeviceKind,
     /// torchvision ResNet weights (`resnet18-f37072fd.pth`) for the pretrained encoders.
@@ -405,7 +407,7 @@ impl RunConfig {
                 prediction: PredictionKind::Sample,
                 sampler: SamplerKind::Ddim,
                 ddim_steps: 16,
-                unet_weights: UnetWeights::F32,
+                precision: Precision::F32,
                 device: DeviceKind::Flex,
                 pretrained: None,
                 dataset: None,

@@ -7,8 +7,8 @@ use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand};
 use mimicgen_policy::config::{
-    ActionKind, Activation, DeviceKind, EncoderKind, ObservationKind, PredictionKind, Preset,
-    ProprioKind, RunConfig, SamplerKind, UnetWeights,
+    ActionKind, Activation, DeviceKind, EncoderKind, ObservationKind, Precision, PredictionKind,
+    Preset, ProprioKind, RunConfig, SamplerKind,
 };
 use mimicgen_policy::dataset::generate::expert_outcomes;
 use mimicgen_policy::dataset::{hdf5, ActionFormat, ArrayData};
@@ -143,9 +143,10 @@ struct Sampling {
     /// Predicted steps executed per chunk (default: the checkpoint's).
     #[arg(long)]
     n_action_steps: Option<usize>,
-    /// The U-Net weights batch-1 sampling reads on the CPU (default: the checkpoint's).
-    #[arg(long, value_enum)]
-    unet_weights: Option<UnetWeights>,
+    /// The precision of the weights sampling reads on the CPU, the U-Net's and the encoder's
+    /// 3x3 products (default: the checkpoint's).
+    #[arg(long, value_enum, alias = "unet-weights")]
+    precision: Option<Precision>,
 }
 
 impl Sampling {
@@ -154,7 +155,7 @@ impl Sampling {
         c.sampler = self.sampler.unwrap_or(c.sampler);
         c.ddim_steps = self.ddim_steps.unwrap_or(c.ddim_steps);
         c.n_action_steps = self.n_action_steps.unwrap_or(c.n_action_steps);
-        c.unet_weights = self.unet_weights.unwrap_or(c.unet_weights);
+        c.precision = self.precision.unwrap_or(c.precision);
     }
 }
 
@@ -597,10 +598,9 @@ mod tests {
             .apply(&mut c);
         assert_eq!((c.sampler, c.ddim_steps, c.n_action_steps), (SamplerKind::Ddpm, 16, 4));
         let mut c = base.clone();
-        sampling(&["m", "eval", "ckpt", "--ddim-steps", "8", "--unet-weights", "bf16"])
-            .apply(&mut c);
+        sampling(&["m", "eval", "ckpt", "--ddim-steps", "8", "--precision", "bf16"]).apply(&mut c);
         assert_eq!((c.sampler, c.ddim_steps, c.n_action_steps), (base.sampler, 8, 8));
-        assert_eq!(c.unet_weights, UnetWeights::Bf16);
+        assert_eq!(c.precision, Precision::Bf16);
         let mut c = base.clone();
         sampling(&["m", "serve", "ckpt"]).apply(&mut c);
         assert_eq!(c, base);

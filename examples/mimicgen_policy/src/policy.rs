@@ -3,6 +3,7 @@
 
 use burn::module::Module;
 use burn::tensor::{Device, Tensor};
+use diffusion::kernels::HostWeights;
 use diffusion::normalizer::{LinearNormalizer, NormalizerMode};
 use diffusion::policy::{DiffusionPolicy, DiffusionPolicyConfig, Sampler, SamplingWeights};
 use diffusion::scheduler::DdpmSchedulerConfig;
@@ -108,6 +109,18 @@ pub enum PreparedEncoder<'a> {
 
 delegate_image_encoder!(PreparedEncoder<'_>);
 
+impl PreparedEncoder<'_> {
+    /// The same encoder with its Winograd layers' products in `precision` (bfloat16: features
+    /// within 1e-2 of f32's, see `equi_nn::kernels::PreparedConvs::with_host_weights`).
+    pub fn with_host_weights(self, precision: HostWeights) -> Self {
+        match self {
+            Self::Equi(e) => Self::Equi(e.with_host_weights(precision)),
+            Self::Cnn(e) => Self::Cnn(e.with_host_weights(precision)),
+            Self::Pretrained(e) => Self::Pretrained(e.with_host_weights(precision)),
+        }
+    }
+}
+
 /// The trained policy.
 pub type Policy = DiffusionPolicy<Encoder>;
 
@@ -119,7 +132,7 @@ pub fn with_sampling_weights<T>(
     f: impl FnOnce(&SamplingWeights) -> Result<T>,
 ) -> Result<T> {
     let exported = policy.encoder.export();
-    let encoder = exported.prepare();
+    let encoder = exported.prepare().with_host_weights(policy.host_weights());
     f(&SamplingWeights { unet: policy.unet_convs()?, encoder: &encoder })
 }
 
@@ -210,7 +223,7 @@ pub fn policy_config(config: &RunConfig) -> DiffusionPolicyConfig {
         SamplerKind::Ddim => Sampler::Ddim(config.ddim_steps),
     })
     .with_action_representation(config.actions.representation())
-    .with_host_weights(config.unet_weights.host_weights())
+    .with_host_weights(config.precision.host_weights())
 }
 
 /// The paper's per-feature normalisation: positions and gripper range-normalised to [-1, 1],

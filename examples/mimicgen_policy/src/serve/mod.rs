@@ -61,7 +61,7 @@ pub fn metadata(config: &RunConfig, checkpoint: &Path, max_batch: usize) -> serd
         "horizon": config.horizon,
         "n_action_steps": config.n_action_steps,
         "sampler": sampler,
-        "unet_weights": name(&|| config.unet_weights.to_possible_value()),
+        "precision": name(&|| config.precision.to_possible_value()),
         "action": {
             "key": "actions",
             "shape": [config.n_action_steps, batcher::ACTION7],

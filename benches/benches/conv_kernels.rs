@@ -1,10 +1,9 @@
 //! The 3x3 convolution kernels side by side on the layers they serve: Winograd F(2x2, 3x3)
 //! (its filters transformed per call, or once as a prepared layer does, with f32 or bfloat16
-//! products) against the im2col
-//! path, and the filter gradient both ways, on the paper encoder's blocks at batch 1 (76 px
-//! input: 72, 36, 18 and 9 px maps of 64-512 channels) and at batch 64, the FA8 ResNet-18's
-//! stride-1 blocks (8 rotated 76 px images, and 512 in a training batch of 64) and the CPU
-//! preset's at batch 16 (40 px input).
+//! products) against the im2col path, and the filter gradient both ways, on the paper encoder's
+//! blocks at batch 1 (76 px input: 72, 36, 18 and 9 px maps of 64-512 channels) and at batch
+//! 64, the FA8 ResNet-18's stride-1 blocks (8 rotated 76 px images, and 512 in a training batch
+//! of 64) and the CPU preset's at batch 16 (40 px input).
 
 use burn::tensor::ops::ConvOptions;
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
@@ -55,7 +54,7 @@ fn bench(c: &mut Criterion) {
         g.bench_with_input(BenchmarkId::new("winograd_prepared", name), &(), |b, _| {
             b.iter(|| winograd::conv2d_with(&x, xs, &filters, None, &options))
         });
-        let filters = filters.into_bf16();
+        let filters = filters.to_bf16();
         g.bench_with_input(BenchmarkId::new("winograd_prepared_bf16", name), &(), |b, _| {
             b.iter(|| winograd::conv2d_with(&x, xs, &filters, None, &options))
         });

@@ -248,11 +248,12 @@ impl<'a> PreparedConvs<'a> {
     }
 
     /// The same layers with their Winograd products in `precision`
-    /// ([`winograd::Filters::into_bf16`] for [`HostWeights::Bf16`]); the other layers stay f32.
+    /// ([`winograd::Filters::to_bf16`] for [`HostWeights::Bf16`]); the other layers stay f32,
+    /// and [`HostWeights::F32`] leaves every layer as it is.
     pub fn with_host_weights(mut self, precision: HostWeights) -> Self {
         if precision == HostWeights::Bf16 {
             for layer in self.convs.iter_mut().filter_map(|c| c.winograd.as_mut()) {
-                layer.filters = layer.filters.clone().into_bf16();
+                layer.filters = layer.filters.to_bf16();
             }
         }
         self

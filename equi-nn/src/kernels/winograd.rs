@@ -149,12 +149,12 @@ impl Filters {
     /// rounded to 8 significant bits, the sums in f32 (an error of a few 1e-3 of the largest
     /// output, against 1e-6 in f32). On AVX512-BF16 the products do twice the multiply-adds per
     /// instruction and read half the bytes of filters.
-    pub fn into_bf16(self) -> Self {
-        let u = match self.u {
-            Operands::F32(u) => Operands::Bf16(bf16::Bf16Filters::new(&u, self.c_out, self.c_in)),
-            bf16 => bf16,
+    pub fn to_bf16(&self) -> Self {
+        let u = match &self.u {
+            Operands::F32(u) => Operands::Bf16(bf16::Bf16Filters::new(u, self.c_out, self.c_in)),
+            bf16 => bf16.clone(),
         };
-        Self { u, ..self }
+        Self { u, ..*self }
     }
 
     /// `[C_out, C_in, 3, 3]`: the shape of the filters these were transformed from.

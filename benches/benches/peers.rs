@@ -127,44 +127,25 @@ fn encoder_rows(python: &Path, scripts: &Path, unet_py: &Path, rows: &mut Vec<Ro
     let build_ms = t.elapsed().as_secs_f64() * 1e3;
     timed.push(Timed::new("C8 encoder: build (bases + init)", "equi_enc_build_s", 1e3, build_ms));
     let one = Tensor::<4>::random([1, 3, 76, 76], Distribution::Default, &dev);
-    let modules = median_ms(2, 10, || {
+    let b1 = "equi_enc_infer_b1_ms";
+    timed.push(inference("C8 encoder: inference, batch 1, equivariant modules", b1, || {
         enc.encode(one.clone()).unwrap().into_data();
-    });
+    }));
     let exported = enc.export();
-    let plain = median_ms(2, 10, || {
+    let workload = "C8 encoder: inference, batch 1, equi exported (peer: modules)";
+    timed.push(inference(workload, b1, || {
         exported.forward(one.clone()).into_data();
-    });
+    }));
     let prepared = exported.prepare();
-    let laid_out = median_ms(2, 10, || {
+    let workload = "C8 encoder: inference, batch 1, equi exported, weights laid out once";
+    timed.push(inference(workload, b1, || {
         prepared.forward(one.clone()).into_data();
-    });
-    timed.push(Timed::new(
-        "C8 encoder: inference, batch 1, equivariant modules",
-        "equi_enc_infer_b1_ms",
-        1.0,
-        modules,
-    ));
-    timed.push(Timed::new(
-        "C8 encoder: inference, batch 1, equi exported (peer: modules)",
-        "equi_enc_infer_b1_ms",
-        1.0,
-        plain,
-    ));
-    timed.push(Timed::new(
-        "C8 encoder: inference, batch 1, equi exported, weights laid out once",
-        "equi_enc_infer_b1_ms",
-        1.0,
-        laid_out,
-    ));
+    }));
     let bf16 = exported.prepare().with_host_weights(HostWeights::Bf16);
-    timed.push(Timed::new(
-        "C8 encoder: inference, batch 1, weights laid out once, bf16 Winograd products",
-        "equi_enc_infer_b1_ms",
-        1.0,
-        median_ms(2, 10, || {
-            bf16.forward(one.clone()).into_data();
-        }),
-    ));
+    let workload = "C8 encoder: inference, batch 1, weights laid out once, bf16 Winograd products";
+    timed.push(inference(workload, b1, || {
+        bf16.forward(one.clone()).into_data();
+    }));
 
     let ad = dev.clone().autodiff();
     let train = EquiResNetEncoderConfig::new().init(&ad).unwrap();
@@ -180,56 +161,37 @@ fn encoder_rows(python: &Path, scripts: &Path, unet_py: &Path, rows: &mut Vec<Ro
     let fa = PretrainedFaEncoderConfig::new().with_input_size(76).with_crop_size(76);
     let fa_enc = fa.init(&dev).unwrap();
     let obs = Tensor::<4>::random([1, 3, 76, 76], Distribution::Default, &dev);
-    let fa_inf = median_ms(2, 10, || {
+    let fa8 = "resnet18_fa8_infer_b1_ms";
+    let workload = "FA8 encoder (peer: trunk alone): inference, one observation (8 images)";
+    timed.push(inference(workload, fa8, || {
         fa_enc.encode(obs.clone()).unwrap().into_data();
-    });
-    timed.push(Timed::new(
-        "FA8 encoder (peer: trunk alone): inference, one observation (8 images)",
-        "resnet18_fa8_infer_b1_ms",
-        1.0,
-        fa_inf,
-    ));
+    }));
     let fa_prepared = fa_enc.prepare();
-    let fa_laid_out = median_ms(2, 10, || {
+    let workload =
+        "FA8 encoder (peer: trunk alone): inference, one observation, weights laid out once";
+    timed.push(inference(workload, fa8, || {
         fa_prepared.encode(obs.clone()).unwrap().into_data();
-    });
-    timed.push(Timed::new(
-        "FA8 encoder (peer: trunk alone): inference, one observation, weights laid out once",
-        "resnet18_fa8_infer_b1_ms",
-        1.0,
-        fa_laid_out,
-    ));
+    }));
     let fa_bf16 = fa_enc.prepare().with_host_weights(HostWeights::Bf16);
-    timed.push(Timed::new(
-        "FA8 encoder (peer: trunk alone): one observation, laid out once, bf16 Winograd products",
-        "resnet18_fa8_infer_b1_ms",
-        1.0,
-        median_ms(2, 10, || {
-            fa_bf16.encode(obs.clone()).unwrap().into_data();
-        }),
-    ));
+    let workload =
+        "FA8 encoder (peer: trunk alone): one observation, laid out once, bf16 Winograd products";
+    timed.push(inference(workload, fa8, || {
+        fa_bf16.encode(obs.clone()).unwrap().into_data();
+    }));
     // The peer's own workload: the trunk alone on 8 images (its BatchNorm at eval; here the
     // paper's GroupNorm, which also computes each map's statistics).
     let trunk = ResNetConfig::group_norm_trunk(64, [2, 2, 2, 2]).init(&dev).unwrap();
-    let convs = trunk.prepare();
     let copies = Tensor::<4>::random([8, 3, 76, 76], Distribution::Default, &dev);
-    timed.push(Timed::new(
-        "FA8 ResNet-18: the trunk alone on 8 images, weights laid out once",
-        "resnet18_fa8_infer_b1_ms",
-        1.0,
-        median_ms(2, 10, || {
+    for (precision, laid_out) in [
+        (HostWeights::F32, "weights laid out once"),
+        (HostWeights::Bf16, "laid out once, bf16 Winograd products"),
+    ] {
+        let convs = trunk.prepare().with_host_weights(precision);
+        let workload = format!("FA8 ResNet-18: the trunk alone on 8 images, {laid_out}");
+        timed.push(inference(&workload, fa8, || {
             trunk.prepared_trunk(&convs, copies.clone()).into_data();
-        }),
-    ));
-    let convs = trunk.prepare().with_host_weights(HostWeights::Bf16);
-    timed.push(Timed::new(
-        "FA8 ResNet-18: the trunk alone on 8 images, laid out once, bf16 Winograd products",
-        "resnet18_fa8_infer_b1_ms",
-        1.0,
-        median_ms(2, 10, || {
-            trunk.prepared_trunk(&convs, copies.clone()).into_data();
-        }),
-    ));
+        }));
+    }
     timed.push(Timed::new(
         "FA8 encoder (peer: trunk alone): training step, batch 64 (512 images)",
         "resnet18_fa8_train_step_ms",
@@ -238,6 +200,11 @@ fn encoder_rows(python: &Path, scripts: &Path, unet_py: &Path, rows: &mut Vec<Ro
     ));
     let after = peer(python, &script, &[], unet_py);
     rows.extend(bracketed(&before, &after, timed));
+}
+
+/// An inference row: the median of 10 calls of `f` after 2, against the peer's `key` (ms).
+fn inference(workload: &str, key: &str, f: impl FnMut()) -> Timed {
+    Timed::new(workload, key, 1.0, median_ms(2, 10, f))
 }
 
 /// Median milliseconds of a forward + backward of `encoder` on a batch of 64 76x76 images, the

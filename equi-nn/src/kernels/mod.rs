@@ -16,7 +16,8 @@
 //! - [`resample`]: the copies of an image batch under several pixel permutations or bilinear
 //!   grid samples, in one pass.
 //! - [`heap`]: [`keep_freed_memory`], the allocator setting that keeps tensor buffers off
-//!   fresh pages; a program calls it once at start.
+//!   fresh pages; a program calls it once at start. `scratch`: per-thread work buffers that
+//!   the Winograd paths reuse from call to call.
 
 use burn::backend::tensor::FloatTensor;
 use burn::backend::Backend;
@@ -30,6 +31,7 @@ pub mod host_weights;
 pub mod max_pool;
 pub mod prepared_conv;
 pub mod resample;
+pub(crate) mod scratch;
 pub mod slope;
 pub mod tiled_conv;
 pub mod weight_grad;

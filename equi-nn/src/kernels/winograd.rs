@@ -17,6 +17,7 @@ use burn::tensor::ops::ConvOptions;
 use rayon::prelude::*;
 use std::ops::Range;
 
+use super::scratch::Scratch;
 use super::Shared;
 
 mod bf16;
@@ -225,8 +226,8 @@ pub fn conv2d_with(
     let dst = Shared(out.as_mut_ptr());
     (0..chunks).into_par_iter().for_each_init(
         // Each chunk overwrites every element of both buffers it uses, but the tile lanes past
-        // the last tile of a position (see `Strip`).
-        || (vec![0f32; c_in * E * longest], vec![0f32; c_out * E * longest]),
+        // the last tile of a position (see `Strip`), which only the cropped outputs read.
+        || (Scratch::new(c_in * E * longest), Scratch::new(c_out * E * longest)),
         |(v, m), k| {
             let (r0, r1) = (k * rows / chunks, (k + 1) * rows / chunks);
             let strip = Strip { tiles: (r1 - r0) * layer.tx, stride: (r1 - r0) * layer.tx + L };

@@ -11,6 +11,7 @@ use burn::tensor::ops::ConvOptions;
 use rayon::prelude::*;
 use std::ops::Range;
 
+use super::super::scratch::Scratch;
 use super::{copy_lanes, input_tiles, sandwich, Layer, Shared, Strip, E, L, M, N};
 
 /// `A = (A^T)^T`: a 2x2 output block's gradient back to the 4x4 tile positions.
@@ -59,8 +60,8 @@ pub fn conv2d_weight_grad(
         .into_par_iter()
         .map(|part| {
             let mut du = vec![0f32; E * c_out * c_in];
-            let mut v = vec![0f32; c_in * E * longest];
-            let mut m = vec![0f32; c_out * E * longest];
+            let mut v = Scratch::new(c_in * E * longest);
+            let mut m = Scratch::new(c_out * E * longest);
             for k in part * chunks / parts..(part + 1) * chunks / parts {
                 let (r0, r1) = (k * rows / chunks, (k + 1) * rows / chunks);
                 let strip = strip((r1 - r0) * layer.tx);

@@ -23,12 +23,14 @@ use burn::backend::tensor::FloatTensor;
 use burn::backend::Backend;
 use burn::tensor::Device;
 
+pub(crate) mod bf16_pairs;
 pub mod conv2d;
 pub mod elu;
 pub mod group_norm;
 pub mod heap;
 pub mod host_weights;
 pub mod max_pool;
+pub mod patch_bf16;
 pub mod prepared_conv;
 pub mod resample;
 pub(crate) mod scratch;

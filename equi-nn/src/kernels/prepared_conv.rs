@@ -28,6 +28,7 @@ use burn::tensor::{Shape, Tensor, TensorData};
 use rayon::prelude::*;
 
 use super::conv2d::options_of;
+use super::patch_bf16::PatchPairs;
 use super::{forward_conv2d, plain_flex_f32, values_of, winograd, HostWeights};
 
 /// One layer's prepared Winograd filters, bias and options.
@@ -90,6 +91,22 @@ pub trait PatchProductBackend: Backend {
 
 impl PatchProductBackend for Flex {}
 
+/// [`PatchPairs::conv2d`] as a flex operation.
+#[backend_extension(Flex)]
+pub trait PatchPairsBackend: Backend {
+    /// `[B, C_in, H, W] -> [B, C_out, H', W']` with `layer`'s paired filters and bias.
+    fn conv2d_patch_pairs(x: FloatTensor<Self>, layer: &PatchPairs) -> FloatTensor<Self> {
+        let xs = x.shape().dims::<4>();
+        let ws = layer.shape();
+        let device = x.device();
+        let y = layer.conv2d(&values_of::<Self>(&x), xs);
+        let [ho, wo] = super::tiled_conv::out_hw(xs, ws, layer.options());
+        Self::float_from_data(TensorData::new(y, Shape::new([xs[0], ws[0], ho, wo])), &device)
+    }
+}
+
+impl PatchPairsBackend for Flex {}
+
 /// `conv2d(x, w) + bias` as one product over the patches of every image: `cols [B H' W',
 /// C_in k_h k_w]` (in the filters' own order), `w x cols^T -> [C_out, B H' W']`, then each
 /// image's block moved to `[B, C_out, H', W']`.
@@ -150,6 +167,9 @@ pub struct PreparedConv2d<'a> {
     winograd: Option<WinogradLayer>,
     /// The filters and bias on the host, for the batch-wide patch product.
     host: Option<(Vec<f32>, Option<Vec<f32>>)>,
+    /// The filters in bfloat16 pairs, for a layer outside Winograd under
+    /// [`HostWeights::Bf16`].
+    pairs: Option<PatchPairs>,
 }
 
 /// An f32 flex tensor's values (`None` elsewhere).
@@ -180,7 +200,24 @@ impl<'a> PreparedConv2d<'a> {
                 .map(|w| (w, conv.bias.as_ref().and_then(|b| flex_f32(b.val())))),
             _ => None,
         };
-        Self { conv, winograd, host }
+        Self { conv, winograd, host, pairs: None }
+    }
+
+    /// Rounds this layer's products to bfloat16: the Winograd filters
+    /// ([`winograd::Filters::to_bf16`]), or the filters of another layer that
+    /// [`PatchPairs::applies`] to, but for a kernel that covers its whole input (the head's
+    /// product, which stays f32).
+    fn round_to_bf16(&mut self) {
+        if let Some(layer) = self.winograd.as_mut() {
+            layer.filters = layer.filters.to_bf16();
+            return;
+        }
+        let ws = self.conv.weight.dims();
+        if let (Some((w, bias)), Some(options)) = (&self.host, options_of(self.conv)) {
+            if PatchPairs::applies(ws, &options) {
+                self.pairs = Some(PatchPairs::new(w, ws, bias.as_deref(), &options));
+            }
+        }
     }
 
     /// `[B, C_in, H, W] -> [B, C_out, H', W']`, the function of `conv.forward`.
@@ -212,6 +249,14 @@ impl<'a> PreparedConv2d<'a> {
                 None => y,
             };
             return y.reshape([b, c_out, 1, 1]);
+        }
+        if let Some(pairs) = &self.pairs {
+            return Tensor::from_dispatch(
+                <burn::backend::Dispatch as PatchPairsBackend>::conv2d_patch_pairs(
+                    x.into_dispatch(),
+                    pairs,
+                ),
+            );
         }
         if let Some((w, bias)) = &self.host {
             let patches = xs[0] * ho * wo * ws[1] * ws[2] * ws[3];
@@ -247,14 +292,13 @@ impl<'a> PreparedConvs<'a> {
         Self { convs: convs.into_iter().map(PreparedConv2d::new).collect() }
     }
 
-    /// The same layers with their Winograd products in `precision`
-    /// ([`winograd::Filters::to_bf16`] for [`HostWeights::Bf16`]); the other layers stay f32,
-    /// and [`HostWeights::F32`] leaves every layer as it is.
+    /// The same layers with their products in `precision`: for [`HostWeights::Bf16`], the
+    /// Winograd layers' ([`winograd::Filters::to_bf16`]) and, on CPUs with AVX512-BF16, those
+    /// of the other layers that [`PatchPairs::applies`] to; 1x1 kernels and the head's
+    /// product stay f32. [`HostWeights::F32`] leaves every layer as it is.
     pub fn with_host_weights(mut self, precision: HostWeights) -> Self {
         if precision == HostWeights::Bf16 {
-            for layer in self.convs.iter_mut().filter_map(|c| c.winograd.as_mut()) {
-                layer.filters = layer.filters.to_bf16();
-            }
+            self.convs.iter_mut().for_each(PreparedConv2d::round_to_bf16);
         }
         self
     }
@@ -327,31 +371,41 @@ mod tests {
         }
     }
 
-    /// With bfloat16 products the Winograd layers move by the rounding of their operands (8
-    /// significant bits) and no further; the other layers keep their bits.
+    /// With bfloat16 products the Winograd layers and the paired patch layers move by the
+    /// rounding of their operands (8 significant bits) and no further; 1x1 kernels and the
+    /// head's product keep their bits.
     #[test]
     fn bf16_products_stay_within_their_rounding() {
         let device = Device::flex();
-        // Winograd at the paper's widths (a 24 px, the 18 and 9 px maps), an odd channel
-        // count (3.6e-3 to 4.5e-3 of the largest output); im2col.
+        let paired = crate::kernels::bf16_pairs::has_bf16();
+        // (input, output channels, kernel, stride, padding, rounded): Winograd at the paper's
+        // widths (a 24 px, the 18 and 9 px maps) and an odd channel count (3.6e-3 to 4.5e-3 of
+        // the largest output); the C8 stem (5x5), FA8's 7x7 stem and a stride-2 3x3 layer
+        // where the CPU pairs them; a 1x1 shortcut and the head.
         let cases = [
-            ([1, 64, 24, 24], 64, 3, 1e-2),
-            ([1, 256, 18, 18], 256, 3, 1e-2),
-            ([1, 512, 9, 9], 512, 3, 1e-2),
-            ([2, 65, 7, 7], 67, 3, 1e-2),
-            ([1, 3, 16, 16], 16, 5, 0.0),
+            ([1, 64, 24, 24], 64, 3, 1, 1, true),
+            ([1, 256, 18, 18], 256, 3, 1, 1, true),
+            ([1, 512, 9, 9], 512, 3, 1, 1, true),
+            ([2, 65, 7, 7], 67, 3, 1, 1, true),
+            ([1, 3, 16, 16], 16, 5, 1, 0, paired),
+            ([2, 3, 24, 24], 64, 7, 2, 3, paired),
+            ([2, 64, 10, 10], 128, 3, 2, 1, paired),
+            ([2, 64, 10, 10], 128, 1, 2, 0, false),
+            ([1, 96, 3, 3], 80, 3, 1, 0, false),
         ];
-        for (xs, c_out, k, tolerance) in cases {
+        for (xs, c_out, k, s, p, rounded) in cases {
             let conv = Conv2dConfig::new([xs[1], c_out], [k, k])
-                .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+                .with_stride([s, s])
+                .with_padding(PaddingConfig2d::Explicit(p, p, p, p))
                 .init(&device);
             let x = values(xs, 9, 1.0, &device);
             let expected = host(forward_conv2d(&conv, x.clone()));
             let prepared = PreparedConvs::new([&conv]).with_host_weights(HostWeights::Bf16);
             let got = host(prepared.forward(&conv, x));
             let e = max_rel(&got, &expected);
-            assert!(e <= tolerance, "{xs:?} -> {c_out}: {e:.2e} against {tolerance:.1e}");
-            assert_eq!(e > 0.0, tolerance > 0.0, "{xs:?}: rounded where Winograd runs only");
+            let tolerance = if rounded { 1e-2 } else { 1e-5 };
+            assert!(e <= tolerance, "{xs:?} -> {c_out} k{k}: {e:.2e} against {tolerance:.1e}");
+            assert_eq!(e > 1e-5, rounded, "{xs:?} k{k}: {e:.2e}, rounded only where paired");
         }
     }
 

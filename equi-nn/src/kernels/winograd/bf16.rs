@@ -8,20 +8,10 @@
 //! `[E, C_out, C_in / 2]` pairs (an odd channel count pads a zero channel). Elsewhere the same
 //! rounded operands go through the f32 products.
 
-use burn::tensor::bf16;
 use rayon::prelude::*;
 
 use super::{Shared, Strip, E};
-
-/// A pair of bfloat16 values in one `u32`: `lo` (the even channel) in the low half.
-fn pair(lo: f32, hi: f32) -> u32 {
-    (bf16::from_f32(lo).to_bits() as u32) | ((bf16::from_f32(hi).to_bits() as u32) << 16)
-}
-
-/// The value in bfloat16 and back (round to nearest even).
-fn rounded(v: f32) -> f32 {
-    bf16::from_f32(v).to_f32()
-}
+use crate::kernels::bf16_pairs::{has_bf16, pair, rounded};
 
 /// A layer's transformed filters rounded to bfloat16, in the layout its products read.
 #[derive(Debug, Clone)]
@@ -78,33 +68,15 @@ impl Bf16Filters {
     }
 }
 
-/// Whether the CPU has the AVX-512 subsets the paired products use.
-fn has_bf16() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        use std::arch::is_x86_feature_detected as has;
-        has!("avx512f") && has!("avx512bw") && has!("avx512bf16")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    false
-}
-
 #[cfg(target_arch = "x86_64")]
 mod avx512 {
     use std::arch::x86_64::*;
 
     use super::{Shared, Strip, E};
-
-    /// Lanes of one vector: tiles per `vdpbf16ps`.
-    const LANES: usize = 16;
-    /// Output channels per block (one broadcast pair each).
-    const NR: usize = 6;
-    /// Vectors of tiles per block: `MR_MAX * NR` accumulators, `MR_MAX` loads and a broadcast
-    /// fit the 32 registers.
-    const MR_MAX: usize = 4;
+    use crate::kernels::bf16_pairs::avx512::{interleaved, product, LANES};
 
     /// The product of tile position `e`: its operand `V_e` packed into `a` as `[C_in / 2,
-    /// tiles rounded up to 16]` pairs, then blocks of up to 64 tiles by 6 output channels.
+    /// tiles rounded up to 16]` pairs, then [`product`] with `U_e`.
     ///
     /// # Safety
     /// The CPU has AVX-512 F, BW and BF16; `u` is `[E, C_out, C_in / 2]` pairs, `v` and the
@@ -126,25 +98,7 @@ mod avx512 {
         a.resize(k2 * t16, 0);
         pack(v, c_in, e * stride, E * stride, tiles, t16, a);
         let ue = &u[e * c_out * k2..][..c_out * k2];
-        let tail = tiles - (t16 - LANES);
-        let last_mask: u16 = if tail == LANES { u16::MAX } else { (1u16 << tail) - 1 };
-        for o0 in (0..c_out).step_by(NR) {
-            let nr = NR.min(c_out - o0);
-            for t0 in (0..t16).step_by(MR_MAX * LANES) {
-                let mr = MR_MAX.min((t16 - t0) / LANES);
-                let mask = if t0 + mr * LANES == t16 { last_mask } else { u16::MAX };
-                let job = Block {
-                    a: a.as_ptr().add(t0),
-                    a_stride: t16,
-                    b: ue.as_ptr().add(o0 * k2),
-                    k2,
-                    out: dst.at(o0 * E * stride + e * stride + t0),
-                    out_stride: E * stride,
-                    mask,
-                };
-                dispatch(&job, mr, nr);
-            }
-        }
+        product(a.as_ptr(), t16, tiles, ue, k2, c_out, dst.at(e * stride), E * stride);
     }
 
     /// `a[k][t] = (bf16 V[2k][t], bf16 V[2k + 1][t])` for `t < tiles`, zero up to `t16`; row `c`
@@ -159,14 +113,6 @@ mod avx512 {
         t16: usize,
         a: &mut [u32],
     ) {
-        // Word 2i of the result from word i of `lo`, word 2i + 1 from word i of `hi` (words
-        // 16.. of `cvtne2ps_pbh`'s output).
-        let mut idx = [0i16; 32];
-        for i in 0..16 {
-            idx[2 * i] = i as i16;
-            idx[2 * i + 1] = 16 + i as i16;
-        }
-        let interleave = _mm512_loadu_si512(idx.as_ptr().cast());
         let load = |c: usize, t: usize, mask: u16| -> __m512 {
             if c >= c_in {
                 return _mm512_setzero_ps();
@@ -178,75 +124,8 @@ mod avx512 {
             for t in (0..t16).step_by(LANES) {
                 let n = LANES.min(tiles.saturating_sub(t));
                 let mask = if n == LANES { u16::MAX } else { (1u16 << n) - 1 };
-                let (lo, hi) = (load(2 * k, t, mask), load(2 * k + 1, t, mask));
-                let words: __m512i = std::mem::transmute(_mm512_cvtne2ps_pbh(hi, lo));
-                let pairs = _mm512_permutexvar_epi16(interleave, words);
+                let pairs = interleaved(load(2 * k, t, mask), load(2 * k + 1, t, mask));
                 _mm512_storeu_si512(row.as_mut_ptr().add(t).cast(), pairs);
-            }
-        }
-    }
-
-    /// One block of the product: `mr` vectors of tiles by `nr` output channels.
-    struct Block {
-        a: *const u32,
-        a_stride: usize,
-        b: *const u32,
-        k2: usize,
-        out: *mut f32,
-        out_stride: usize,
-        /// The lanes of the last vector that are tiles.
-        mask: u16,
-    }
-
-    /// [`block`] with its sizes as constants.
-    #[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
-    unsafe fn dispatch(job: &Block, mr: usize, nr: usize) {
-        macro_rules! nrs {
-            ($mr:literal) => {
-                match nr {
-                    1 => block::<$mr, 1>(job),
-                    2 => block::<$mr, 2>(job),
-                    3 => block::<$mr, 3>(job),
-                    4 => block::<$mr, 4>(job),
-                    5 => block::<$mr, 5>(job),
-                    _ => block::<$mr, 6>(job),
-                }
-            };
-        }
-        match mr {
-            1 => nrs!(1),
-            2 => nrs!(2),
-            3 => nrs!(3),
-            _ => nrs!(4),
-        }
-    }
-
-    /// `out[j][i] = sum_k a[k][i] . b[j][k]` for `MR` vectors of tiles `i` and `NR` output
-    /// channels `j`, each term a channel pair's two products.
-    #[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
-    #[inline]
-    unsafe fn block<const MR: usize, const NR: usize>(job: &Block) {
-        let mut acc = [[_mm512_setzero_ps(); MR]; NR];
-        for k in 0..job.k2 {
-            let mut av = [_mm512_setzero_si512(); MR];
-            for (i, a) in av.iter_mut().enumerate() {
-                *a = _mm512_loadu_si512(job.a.add(k * job.a_stride + i * LANES).cast());
-            }
-            for (j, row) in acc.iter_mut().enumerate() {
-                let b: __m512bh =
-                    std::mem::transmute(_mm512_set1_epi32(*job.b.add(j * job.k2 + k) as i32));
-                for (s, a) in row.iter_mut().zip(&av) {
-                    *s = _mm512_dpbf16_ps(*s, std::mem::transmute::<__m512i, __m512bh>(*a), b);
-                }
-            }
-        }
-        for (j, row) in acc.iter().enumerate() {
-            for (i, s) in row.iter().enumerate() {
-                let p = job.out.add(j * job.out_stride + i * LANES);
-                match i + 1 == MR {
-                    true => _mm512_mask_storeu_ps(p, job.mask, *s),
-                    false => _mm512_storeu_ps(p, *s),
-                }
             }
         }
     }
@@ -305,12 +184,5 @@ mod tests {
                 assert!(e < 2e-6, "tiles {tiles} C_in {c_in} C_out {c_out} pairs {kind}: {e:.2e}");
             }
         }
-    }
-
-    #[test]
-    fn pairs_hold_the_even_channel_low() {
-        assert_eq!(pair(1.0, -2.0), 0x3f80 | (0xc000 << 16));
-        // 1 + 2^-8 is a tie between 1 and 1 + 2^-7: to the even significand, 1.
-        assert_eq!(pair(1.0 + 2f32.powi(-8), 0.0), 0x3f80);
     }
 }

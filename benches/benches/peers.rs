@@ -142,7 +142,7 @@ fn encoder_rows(python: &Path, scripts: &Path, unet_py: &Path, rows: &mut Vec<Ro
         prepared.forward(one.clone()).into_data();
     }));
     let bf16 = exported.prepare().with_host_weights(HostWeights::Bf16);
-    let workload = "C8 encoder: inference, batch 1, weights laid out once, bf16 Winograd products";
+    let workload = "C8 encoder: inference, batch 1, weights laid out once, bf16 products";
     timed.push(inference(workload, b1, || {
         bf16.forward(one.clone()).into_data();
     }));
@@ -173,8 +173,7 @@ fn encoder_rows(python: &Path, scripts: &Path, unet_py: &Path, rows: &mut Vec<Ro
         fa_prepared.encode(obs.clone()).unwrap().into_data();
     }));
     let fa_bf16 = fa_enc.prepare().with_host_weights(HostWeights::Bf16);
-    let workload =
-        "FA8 encoder (peer: trunk alone): one observation, laid out once, bf16 Winograd products";
+    let workload = "FA8 encoder (peer: trunk alone): one observation, laid out once, bf16 products";
     timed.push(inference(workload, fa8, || {
         fa_bf16.encode(obs.clone()).unwrap().into_data();
     }));
@@ -184,7 +183,7 @@ fn encoder_rows(python: &Path, scripts: &Path, unet_py: &Path, rows: &mut Vec<Ro
     let copies = Tensor::<4>::random([8, 3, 76, 76], Distribution::Default, &dev);
     for (precision, laid_out) in [
         (HostWeights::F32, "weights laid out once"),
-        (HostWeights::Bf16, "laid out once, bf16 Winograd products"),
+        (HostWeights::Bf16, "laid out once, bf16 products"),
     ] {
         let convs = trunk.prepare().with_host_weights(precision);
         let workload = format!("FA8 ResNet-18: the trunk alone on 8 images, {laid_out}");

@@ -6,7 +6,9 @@
 //! - [`conv2d`](mod@conv2d): convolution with a backward of matrix products; [`winograd`]: its
 //!   3x3 stride-1 forward (and input gradient) in 4/9 of the multiplications; [`tiled_conv`]:
 //!   the other forwards without im2col's full copy; [`prepared_conv`]: a layer's forward with
-//!   its weights laid out once, for inference, in f32 or bfloat16 ([`HostWeights`]);
+//!   its weights laid out once, for inference, in f32 or bfloat16 ([`HostWeights`]), with
+//!   [`patch_bf16`] for the bfloat16 layers outside Winograd and `bf16_pairs` the products
+//!   both share;
 //!   [`weight_grad`](mod@weight_grad): the weight gradient's products over patches built on
 //!   the host.
 //! - [`group_norm`](mod@group_norm): GroupNorm forward and backward in one pass each.

@@ -2,7 +2,7 @@
 //! inference.
 //!
 //! `y[b][o][p] = bias[o] + sum_{c, i, j} w[o][c][i][j] x_pad[b][c][s oy + i][s ox + j]`, with
-//! both factors rounded to bfloat16 and the sums in f32 ([`bf16_pairs`]). The pairs run along
+//! both factors rounded to bfloat16 and the sums in f32 (the `bf16_pairs` kernel). The pairs run along
 //! a kernel row, `(j, j + 1)` for even `j`; an odd kernel width pads a zero weight. For one
 //! output position the pair's two input values are neighbours in the input row, and at stride
 //! 2 the pairs of 16 neighbouring positions are 32 consecutive input values, converted by one
@@ -10,8 +10,6 @@
 //! im2col copy, and a kernel of width 3 or 7 (FA8's stride-2 layers, the stems) costs 4/3 or
 //! 8/7 of its multiply-adds at twice the f32 rate. Stride 1 and 2, kernels at least 2 wide, one
 //! group, no dilation; AVX512-BF16 only ([`PatchPairs::applies`]).
-//!
-//! [`bf16_pairs`]: super::bf16_pairs
 
 use burn::tensor::ops::ConvOptions;
 use rayon::prelude::*;
@@ -244,51 +242,7 @@ mod avx512 {
 mod tests {
     use super::*;
     use crate::kernels::bf16_pairs::rounded;
-    use crate::kernels::testing::{host_values, max_rel};
-
-    /// The convolution of the rounded operands, summed in f64.
-    fn reference(
-        x: &[f32],
-        xs: [usize; 4],
-        w: &[f32],
-        ws: [usize; 4],
-        s: usize,
-        p: usize,
-    ) -> Vec<f32> {
-        let [batch, c_in, h, wd] = xs;
-        let [c_out, _, kh, kw] = ws;
-        let (ho, wo) = ((h + 2 * p - kh) / s + 1, (wd + 2 * p - kw) / s + 1);
-        let mut y = vec![0f32; batch * c_out * ho * wo];
-        for b in 0..batch {
-            for o in 0..c_out {
-                for oy in 0..ho {
-                    for ox in 0..wo {
-                        let mut sum = 0f64;
-                        for c in 0..c_in {
-                            for i in 0..kh {
-                                for j in 0..kw {
-                                    let (iy, ix) = (
-                                        (oy * s + i) as isize - p as isize,
-                                        (ox * s + j) as isize - p as isize,
-                                    );
-                                    if iy < 0 || ix < 0 || iy as usize >= h || ix as usize >= wd {
-                                        continue;
-                                    }
-                                    let xv = rounded(
-                                        x[((b * c_in + c) * h + iy as usize) * wd + ix as usize],
-                                    );
-                                    let wv = rounded(w[((o * c_in + c) * kh + i) * kw + j]);
-                                    sum += xv as f64 * wv as f64;
-                                }
-                            }
-                        }
-                        y[((b * c_out + o) * ho + oy) * wo + ox] = (sum + o as f64 * 0.25) as f32;
-                    }
-                }
-            }
-        }
-        y
-    }
+    use crate::kernels::testing::{direct_f64, host_values, max_rel};
 
     #[test]
     fn computes_the_rounded_operands_convolution() {
@@ -315,7 +269,11 @@ mod tests {
             let w = host_values(ws.iter().product(), 4, 0.5);
             let bias: Vec<f32> = (0..c_out).map(|o| o as f32 * 0.25).collect();
             let got = PatchPairs::new(&w, ws, Some(&bias), &options).conv2d(&x, xs);
-            let want = reference(&x, xs, &w, ws, s, p);
+            let mut want = direct_f64(&x, xs, &w, ws, [s, p], rounded);
+            let plane = want.len() / (xs[0] * c_out);
+            for (k, v) in want.iter_mut().enumerate() {
+                *v += bias[k / plane % c_out];
+            }
             assert_eq!(got.len(), want.len(), "{xs:?} k{k} s{s}");
             let e = max_rel(&got, &want);
             assert!(e < 2e-6, "{xs:?} -> {c_out} k{k} s{s} p{p}: {e:.2e}");

@@ -18,7 +18,9 @@
 //!
 //! Everything else, and every other backend, is [`forward_conv2d`].
 //!
-//! [`PreparedConvs::with_host_weights`] puts the Winograd layers' products in bfloat16.
+//! [`PreparedConvs::with_host_weights`] puts the Winograd layers' products in bfloat16, and,
+//! on CPUs with AVX512-BF16, those of the layers [`PatchPairs`] takes (kernels at least 2 wide
+//! at stride 1 or 2: the stems, FA8's stride-2 3x3 layers) ahead of the cases above.
 
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{backend_extension, Backend, Flex, TensorMetadata};

@@ -492,46 +492,11 @@ fn output_channel(job: &Outputs, o: usize) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::kernels::testing::{max_rel, values};
+    use crate::kernels::testing::{direct_f64, max_rel, values};
     use burn::tensor::{Device, Tensor};
 
     fn host<const D: usize>(t: &Tensor<D>) -> Vec<f32> {
         t.to_data().try_to_vec::<f32>().unwrap()
-    }
-
-    /// The direct sum in f64, the reference both f32 results are measured against.
-    fn direct_f64(x: &[f32], xs: [usize; 4], w: &[f32], ws: [usize; 4], p: usize) -> Vec<f32> {
-        let [batch, c_in, h, wd] = xs;
-        let c_out = ws[0];
-        let (ho, wo) = (h + 2 * p - 2, wd + 2 * p - 2);
-        let mut y = vec![0f32; batch * c_out * ho * wo];
-        for b in 0..batch {
-            for o in 0..c_out {
-                for r in 0..ho {
-                    for q in 0..wo {
-                        let mut s = 0f64;
-                        for c in 0..c_in {
-                            for i in 0..3 {
-                                for j in 0..3 {
-                                    let (iy, ix) = (
-                                        (r + i) as isize - p as isize,
-                                        (q + j) as isize - p as isize,
-                                    );
-                                    if iy >= 0 && ix >= 0 && (iy as usize) < h && (ix as usize) < wd
-                                    {
-                                        let xv = x
-                                            [((b * c_in + c) * h + iy as usize) * wd + ix as usize];
-                                        s += xv as f64 * w[((o * c_in + c) * 3 + i) * 3 + j] as f64;
-                                    }
-                                }
-                            }
-                        }
-                        y[((b * c_out + o) * ho + r) * wo + q] = s as f32;
-                    }
-                }
-            }
-        }
-        y
     }
 
     #[test]
@@ -553,7 +518,7 @@ mod tests {
             let w = values(ws, 4, (1.0 / (9 * c_in) as f32).sqrt(), &device);
             let b = values([c_out], 5, 1.0, &device);
             let (xh, wh, bh) = (host(&x), host(&w), host(&b));
-            let reference = direct_f64(&xh, xs, &wh, ws, p);
+            let reference = direct_f64(&xh, xs, &wh, ws, [1, p], |v| v);
             let burns = burn::tensor::module::conv2d(x, w, None, options.clone());
             let ours = conv2d(&xh, xs, &wh, ws, None, &options);
             let (e_ours, e_burn) = (max_rel(&ours, &reference), max_rel(&host(&burns), &reference));

@@ -2,7 +2,7 @@
 //! a training step (forward + backward) at batch 64 and inference of one image through
 //! the equivariant modules, through the exported plain-burn form (filters expanded once) and
 //! through the prepared export (its 3x3 layers' Winograd filters transformed once as well), in
-//! f32 and with bfloat16 Winograd products.
+//! f32 and with bfloat16 products.
 //! The `peers` bench times the same workloads against e2cnn + PyTorch in one run.
 
 use std::time::Duration;

@@ -1,7 +1,7 @@
 //! The paper's Pretrain + FA encoder on the CPU backend (flex): ResNet-18 trunk (GroupNorm)
 //! over the 8 rotations of a 76x76 crop, AttentionPool2d, regular Frame Averaging; inference
 //! also with the trunk's convolutions prepared (`PretrainedFaEncoder::prepare`; f32 and
-//! bfloat16 Winograd products), the rotated
+//! bfloat16 products), the rotated
 //! copies and the attention pooling around the trunk, that trunk alone on 8 images, and its
 //! prepared layers that Winograd does not take (the 7x7 stem, the stride-2 3x3 and 1x1 layers)
 //! on their 8-image inputs; the stem's max pool in a training step, ours beside burn's.

@@ -222,7 +222,8 @@ enum Weights {
     /// Laid out per chunk, as a lone `sample_horizon` call does.
     PerChunk,
     /// The encoder and the U-Net laid out once for every chunk, as `serve` does, the U-Net's
-    /// weights and the encoder's Winograd products in this precision.
+    /// weights and the encoder's products (`PreparedConvs::with_host_weights`) in this
+    /// precision.
     Once(HostWeights),
 }
 

@@ -248,7 +248,7 @@ pub struct PreparedFaEncoder<'a> {
 }
 
 impl PreparedFaEncoder<'_> {
-    /// The same encoder with its trunk's Winograd products in `precision`
+    /// The same encoder with its trunk's products in `precision`
     /// ([`PreparedConvs::with_host_weights`]).
     pub fn with_host_weights(self, precision: HostWeights) -> Self {
         let PreparedTrunk { trunk, convs } = self.trunk;

@@ -144,7 +144,7 @@ struct Sampling {
     #[arg(long)]
     n_action_steps: Option<usize>,
     /// The precision of the weights sampling reads on the CPU, the U-Net's and the encoder's
-    /// 3x3 products (default: the checkpoint's).
+    /// convolutions' (default: the checkpoint's).
     #[arg(long, value_enum, alias = "unet-weights")]
     precision: Option<Precision>,
 }

@@ -212,8 +212,9 @@ fn paper_encoder_prepared_export_matches() {
     let err = rel_err_2d(plain.clone(), y);
     assert!(err < 1e-5, "export differs by {err:.2e}");
     assert_eq!((exported.output(), prepared.output()), (enc.output(), enc.output()));
-    // bfloat16 products (Winograd layers and, with AVX512-BF16, the stem): the features move by the operands' rounding (3.9e-3 here),
-    // and are equivariant to that rounding under the exact elements (2.9e-3).
+    // bfloat16 products (the Winograd layers and, with AVX512-BF16, the stem): the features
+    // move by the operands' rounding (3.9e-3 here), and are equivariant to that rounding under
+    // the exact elements (3.2e-3 with the stem in bf16, 2.9e-3 without).
     let bf16 = exported.prepare().with_host_weights(HostWeights::Bf16);
     let err = rel_err_2d(bf16.encode(x.clone()).unwrap(), plain.clone());
     assert!(err < 1e-2, "bf16 products differ by {err:.2e}");

@@ -82,6 +82,9 @@ impl PatchPairs {
         let [c_out, _, kh, kw] = self.shape;
         assert_eq!(c_in, self.shape[1], "input channels against the filters'");
         let [ho, wo] = out_hw(x_shape, self.shape, &self.options);
+        if batch * ho * wo == 0 {
+            return Vec::new();
+        }
         let p = [self.options.padding[0].0, self.options.padding[1].0];
         // The zero-padded input, one spare zero column for the padded tap of an odd kernel.
         let (hp, wp) = (h + 2 * p[0], w + 2 * p[1] + 1);
@@ -277,6 +280,8 @@ mod tests {
             assert_eq!(got.len(), want.len(), "{xs:?} k{k} s{s}");
             let e = max_rel(&got, &want);
             assert!(e < 2e-6, "{xs:?} -> {c_out} k{k} s{s} p{p}: {e:.2e}");
+            let empty = [0, xs[1], xs[2], xs[3]];
+            assert!(PatchPairs::new(&w, ws, None, &options).conv2d(&[], empty).is_empty());
         }
     }
 

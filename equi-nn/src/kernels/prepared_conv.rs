@@ -252,7 +252,8 @@ impl<'a> PreparedConv2d<'a> {
             };
             return y.reshape([b, c_out, 1, 1]);
         }
-        if let Some(pairs) = &self.pairs {
+        // An empty batch or another channel count goes to burn's convolution (and its error).
+        if let Some(pairs) = self.pairs.as_ref().filter(|_| xs[0] > 0 && xs[1] == ws[1]) {
             return Tensor::from_dispatch(
                 <burn::backend::Dispatch as PatchPairsBackend>::conv2d_patch_pairs(
                     x.into_dispatch(),

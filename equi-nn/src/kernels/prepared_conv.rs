@@ -28,6 +28,7 @@ use burn::nn::conv::Conv2d;
 use burn::tensor::ops::ConvOptions;
 use burn::tensor::{Shape, Tensor, TensorData};
 use rayon::prelude::*;
+use std::sync::OnceLock;
 
 use super::conv2d::options_of;
 use super::patch_bf16::PatchPairs;
@@ -169,9 +170,10 @@ pub struct PreparedConv2d<'a> {
     winograd: Option<WinogradLayer>,
     /// The filters and bias on the host, for the batch-wide patch product.
     host: Option<(Vec<f32>, Option<Vec<f32>>)>,
-    /// The filters in bfloat16 pairs, for a layer outside Winograd under
-    /// [`HostWeights::Bf16`].
-    pairs: Option<PatchPairs>,
+    /// Under [`HostWeights::Bf16`], for a layer outside Winograd that [`PatchPairs::applies`]
+    /// to: its filters in bfloat16 pairs, built by the first forward that takes that path (the
+    /// head, whose kernel covers its input, never does).
+    pairs: Option<OnceLock<PatchPairs>>,
 }
 
 /// An f32 flex tensor's values (`None` elsewhere).
@@ -206,19 +208,18 @@ impl<'a> PreparedConv2d<'a> {
     }
 
     /// Rounds this layer's products to bfloat16: the Winograd filters
-    /// ([`winograd::Filters::to_bf16`]), or the filters of another layer that
-    /// [`PatchPairs::applies`] to, but for a kernel that covers its whole input (the head's
-    /// product, which stays f32).
+    /// ([`winograd::Filters::to_bf16`]), or, for another layer that [`PatchPairs::applies`]
+    /// to, its paired filters at their first use (a kernel that covers its whole input keeps
+    /// its f32 product).
     fn round_to_bf16(&mut self) {
         if let Some(layer) = self.winograd.as_mut() {
             layer.filters = layer.filters.to_bf16();
             return;
         }
         let ws = self.conv.weight.dims();
-        if let (Some((w, bias)), Some(options)) = (&self.host, options_of(self.conv)) {
-            if PatchPairs::applies(ws, &options) {
-                self.pairs = Some(PatchPairs::new(w, ws, bias.as_deref(), &options));
-            }
+        let applies = options_of(self.conv).is_some_and(|o| PatchPairs::applies(ws, &o));
+        if self.host.is_some() && applies {
+            self.pairs = Some(OnceLock::new());
         }
     }
 
@@ -254,6 +255,8 @@ impl<'a> PreparedConv2d<'a> {
         }
         // An empty batch or another channel count goes to burn's convolution (and its error).
         if let Some(pairs) = self.pairs.as_ref().filter(|_| xs[0] > 0 && xs[1] == ws[1]) {
+            let (w, bias) = self.host.as_ref().expect("pairs are only set beside host filters");
+            let pairs = pairs.get_or_init(|| PatchPairs::new(w, ws, bias.as_deref(), &options));
             return Tensor::from_dispatch(
                 <burn::backend::Dispatch as PatchPairsBackend>::conv2d_patch_pairs(
                     x.into_dispatch(),

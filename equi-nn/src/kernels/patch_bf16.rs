@@ -144,24 +144,14 @@ impl PatchPairs {
             #[cfg(not(target_arch = "x86_64"))]
             unreachable!("pairs are only built on x86-64 ({job} {a:?} {o0} {rows} {nt})");
         });
-        let add = |o: usize| self.bias.as_ref().map_or(0.0, |b| b[o]);
         if batch == 1 {
             product.par_chunks_mut(spatial).enumerate().for_each(|(o, plane)| {
-                let add = add(o);
+                let add = self.bias.as_ref().map_or(0.0, |b| b[o]);
                 plane.iter_mut().for_each(|v| *v += add);
             });
             return product;
         }
-        let mut out = vec![0f32; batch * c_out * spatial];
-        out.par_chunks_mut(c_out * spatial).enumerate().for_each(|(b, image)| {
-            for (o, plane) in image.chunks_exact_mut(spatial).enumerate() {
-                let add = add(o);
-                for (v, &y) in plane.iter_mut().zip(&product[o * n + b * spatial..][..spatial]) {
-                    *v = y + add;
-                }
-            }
-        });
-        out
+        super::tiled_conv::images_of(&product, batch, c_out, spatial, self.bias.as_deref())
     }
 }
 

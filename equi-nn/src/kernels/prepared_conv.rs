@@ -151,16 +151,7 @@ fn patch_product(
     let mut product = vec![0f32; c_out * n];
     // SAFETY: `product` holds C_out rows of n values, n apart, and nothing else uses it.
     unsafe { super::tiled_conv::gemm(w, &cols, c_out, k, n, product.as_mut_ptr(), n) };
-    let mut out = vec![0f32; batch * c_out * spatial];
-    out.par_chunks_mut(c_out * spatial).enumerate().for_each(|(b, image)| {
-        for (o, plane) in image.chunks_exact_mut(spatial).enumerate() {
-            let add = bias.map_or(0.0, |bias| bias[o]);
-            for (v, &y) in plane.iter_mut().zip(&product[o * n + b * spatial..][..spatial]) {
-                *v = y + add;
-            }
-        }
-    });
-    out
+    super::tiled_conv::images_of(&product, batch, c_out, spatial, bias)
 }
 
 /// `conv`'s forward with its weights laid out once (see the module docs).

@@ -39,6 +39,29 @@ pub fn out_hw(x: [usize; 4], w: [usize; 4], options: &ConvOptions<2>) -> [usize;
     [0, 1].map(|i| out_size(x[2 + i], w[2 + i], s[i], p[i].0, d[i]))
 }
 
+/// A product over the patches of every image, `[C_out, B H' W']` (`spatial = H' W'`), plus
+/// the bias, moved to `[B, C_out, H', W']`.
+pub fn images_of(
+    product: &[f32],
+    batch: usize,
+    c_out: usize,
+    spatial: usize,
+    bias: Option<&[f32]>,
+) -> Vec<f32> {
+    let n = batch * spatial;
+    assert_eq!(product.len(), c_out * n, "product values against their shape");
+    let mut out = vec![0f32; batch * c_out * spatial];
+    out.par_chunks_mut(c_out * spatial).enumerate().for_each(|(b, image)| {
+        for (o, plane) in image.chunks_exact_mut(spatial).enumerate() {
+            let add = bias.map_or(0.0, |bias| bias[o]);
+            for (v, &y) in plane.iter_mut().zip(&product[o * n + b * spatial..][..spatial]) {
+                *v = y + add;
+            }
+        }
+    });
+    out
+}
+
 /// Whether burn-flex's `conv2d` for f32 takes its generic im2col path for these shapes: one
 /// group, symmetric padding, not a stride-1 unpadded 1x1 kernel, not a depthwise layer, not
 /// its few-channel case, not a 1-D row (its direct path), and a non-empty output.

@@ -63,6 +63,12 @@ fn bench(c: &mut Criterion) {
         g.bench_with_input(BenchmarkId::new("im2col", name), &(), |b, _| {
             b.iter(|| tiled_conv::conv2d(&x, xs, &w, ws, None, &options))
         });
+        if PatchPairs::applies(ws, &options) {
+            let pairs = PatchPairs::new(&w, ws, None, &options);
+            g.bench_with_input(BenchmarkId::new("patch_pairs_bf16", name), &(), |b, _| {
+                b.iter(|| pairs.conv2d(&x, xs))
+            });
+        }
         let dy = values(xs[0] * c_out * xs[2] * xs[3], 3);
         let dys = [xs[0], c_out, xs[2], xs[3]];
         g.bench_with_input(BenchmarkId::new("weight_grad_im2col", name), &(), |b, _| {

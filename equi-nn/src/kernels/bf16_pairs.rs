@@ -43,12 +43,13 @@ pub(crate) mod avx512 {
 
     /// `out[r][t] = sum_k a[k][t] . b[r][k]` for `t < n` and `r < rows`: `a` is `[k2, a_stride]`
     /// pairs (`a_stride >= n` rounded up to 16; the columns past `n` are read, never stored),
-    /// `b` is `[rows, k2]` pairs, and row `r` of `out` starts `r * out_stride` after `out`.
+    /// `b` is `[rows, k2]` pairs, and columns `16 v..16 v + 16` of row `r` of `out` start
+    /// `r * out_stride + v * out_vec` after `out` (`out_vec = 16`: rows in a row).
     /// Blocks of up to 64 columns by 6 rows.
     ///
     /// # Safety
     /// The CPU has AVX-512 F, BW and BF16; `a` holds `k2 * a_stride` pairs, and `out` may be
-    /// written at `r * out_stride + t` for every `r < rows`, `t < n`.
+    /// written at `r * out_stride + (t / 16) * out_vec + t % 16` for every `r < rows`, `t < n`.
     #[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
     #[allow(clippy::too_many_arguments)]
     pub(crate) unsafe fn product(
@@ -60,6 +61,7 @@ pub(crate) mod avx512 {
         rows: usize,
         out: *mut f32,
         out_stride: usize,
+        out_vec: usize,
     ) {
         let t16 = n.next_multiple_of(LANES);
         let tail = n - (t16 - LANES);
@@ -74,8 +76,9 @@ pub(crate) mod avx512 {
                     a_stride,
                     b: b.as_ptr().add(r0 * k2),
                     k2,
-                    out: out.add(r0 * out_stride + t0),
+                    out: out.add(r0 * out_stride + t0 / LANES * out_vec),
                     out_stride,
+                    out_vec,
                     mask,
                 };
                 dispatch(&job, mr, nr);
@@ -91,6 +94,7 @@ pub(crate) mod avx512 {
         k2: usize,
         out: *mut f32,
         out_stride: usize,
+        out_vec: usize,
         /// The lanes of the last vector that are columns.
         mask: u16,
     }
@@ -139,7 +143,7 @@ pub(crate) mod avx512 {
         }
         for (j, row) in acc.iter().enumerate() {
             for (i, s) in row.iter().enumerate() {
-                let p = job.out.add(j * job.out_stride + i * LANES);
+                let p = job.out.add(j * job.out_stride + i * job.out_vec);
                 match i + 1 == MR {
                     true => _mm512_mask_storeu_ps(p, job.mask, *s),
                     false => _mm512_storeu_ps(p, *s),

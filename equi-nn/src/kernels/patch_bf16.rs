@@ -139,6 +139,7 @@ impl PatchPairs {
                     rows,
                     dst.at(o0 * n + t0),
                     n,
+                    super::bf16_pairs::avx512::LANES,
                 );
             }
             #[cfg(not(target_arch = "x86_64"))]

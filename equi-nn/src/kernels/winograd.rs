@@ -17,10 +17,12 @@ use burn::tensor::ops::ConvOptions;
 use rayon::prelude::*;
 use std::ops::Range;
 
+use super::bf16_pairs::{has_bf16, rounded};
 use super::scratch::Scratch;
 use super::Shared;
 
-mod bf16;
+#[cfg(target_arch = "x86_64")]
+mod paired;
 mod weight_grad;
 pub use weight_grad::{conv2d_weight_grad, grad_applies};
 
@@ -124,7 +126,10 @@ pub struct Filters {
 #[derive(Debug, Clone)]
 enum Operands {
     F32(Vec<f32>),
-    Bf16(bf16::Bf16Filters),
+    /// `[E, C_out, C_in / 2]` bfloat16 channel pairs, for the paired products on AVX512-BF16.
+    Pairs(Vec<u32>),
+    /// `[E, C_out, C_in]` values rounded to bfloat16, for the f32 products elsewhere.
+    Rounded(Vec<f32>),
 }
 
 impl Filters {
@@ -152,7 +157,11 @@ impl Filters {
     /// instruction and read half the bytes of filters.
     pub fn to_bf16(&self) -> Self {
         let u = match &self.u {
-            Operands::F32(u) => Operands::Bf16(bf16::Bf16Filters::new(u, self.c_out, self.c_in)),
+            #[cfg(target_arch = "x86_64")]
+            Operands::F32(u) if has_bf16() => {
+                Operands::Pairs(paired::filter_pairs(u, self.c_out, self.c_in))
+            }
+            Operands::F32(u) => Operands::Rounded(u.iter().map(|&v| rounded(v)).collect()),
             bf16 => bf16.clone(),
         };
         Self { u, ..*self }
@@ -218,7 +227,14 @@ pub fn conv2d_with(
     let [batch, c_in, _, _] = x_shape;
     let c_out = filters.c_out;
     assert_eq!(c_in, filters.c_in, "input channels against the filters'");
+    assert_eq!(x.len(), x_shape.iter().product::<usize>(), "input values against their shape");
     let layer = Layer::new(x_shape, c_out, options.padding[0].0);
+    #[cfg(target_arch = "x86_64")]
+    if let Operands::Pairs(u) = &filters.u {
+        // SAFETY: pairs are only built where the CPU has AVX512-BF16 (`to_bf16`); `x` and `u`
+        // hold the layer's input and pairs (checked against the shapes above and in `new`).
+        return unsafe { paired::conv2d(x, batch, &layer, u, bias) };
+    }
     let mut out = vec![0f32; batch * c_out * layer.ho * layer.wo];
     let rows = batch * layer.ty;
     let (chunks, _) = layer.chunks(rows, 1);
@@ -235,7 +251,11 @@ pub fn conv2d_with(
             input_tiles(x, &layer, r0..r1, strip, v);
             match &filters.u {
                 Operands::F32(u) => products(v, u, strip, c_in, c_out, m),
-                Operands::Bf16(u) => u.products(v, strip, c_in, c_out, m),
+                Operands::Rounded(u) => {
+                    v.par_iter_mut().for_each(|x| *x = rounded(*x));
+                    products(v, u, strip, c_in, c_out, m)
+                }
+                Operands::Pairs(_) => unreachable!("paired filters take the paired path above"),
             }
             // SAFETY: the chunks' tile rows are disjoint, and so are the output rows they write.
             output_tiles(m, dst, &layer, r0..r1, strip, bias);

@@ -16,11 +16,16 @@ thread_local! {
     static FREE: RefCell<Vec<Vec<f32>>> = const { RefCell::new(Vec::new()) };
 }
 
-/// `len` values that hold whatever their last user left: a caller reads only what it wrote.
-/// Memory new to the buffer is zero. Dropping it gives the buffer back to the thread it drops
-/// on.
+/// Bytes the first value is aligned to: one cache line, so that a 16-lane vector at a multiple
+/// of 16 values neither spans two lines nor shares one with a vector another thread writes.
+const ALIGN: usize = 64;
+
+/// `len` values that hold whatever an earlier user left (zero where none wrote): a caller
+/// reads only what it wrote. The first value starts a cache line. Dropping it
+/// gives the buffer back to the thread it drops on.
 pub struct Scratch {
     values: Vec<f32>,
+    start: usize,
     len: usize,
 }
 
@@ -28,10 +33,12 @@ impl Scratch {
     /// A buffer of `len` values, taken from this thread's free ones where it has one.
     pub fn new(len: usize) -> Self {
         let mut values = FREE.with(|free| free.borrow_mut().pop()).unwrap_or_default();
-        if values.len() < len {
-            values.resize(len, 0.0);
+        let spare = ALIGN / std::mem::size_of::<f32>() - 1;
+        if values.len() < len + spare {
+            values.resize(len + spare, 0.0);
         }
-        Self { values, len }
+        let start = values.as_ptr().align_offset(ALIGN).min(spare);
+        Self { values, start, len }
     }
 }
 
@@ -39,13 +46,13 @@ impl Deref for Scratch {
     type Target = [f32];
 
     fn deref(&self) -> &[f32] {
-        &self.values[..self.len]
+        &self.values[self.start..][..self.len]
     }
 }
 
 impl DerefMut for Scratch {
     fn deref_mut(&mut self) -> &mut [f32] {
-        &mut self.values[..self.len]
+        &mut self.values[self.start..][..self.len]
     }
 }
 
@@ -79,9 +86,12 @@ mod tests {
         assert_eq!(b.as_ptr(), ptr, "the same thread gets its buffer back");
         assert_eq!(&b[..], &[1.0, 2.0, 3.0, 4.0], "without zeroing what it held");
         drop(b);
-        // Longer than it ever was: the old values stay, the growth is zero.
-        let c = Scratch::new(8);
-        assert_eq!(&c[..], &[1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 0.0, 0.0]);
+        // Longer than it ever was, and aligned to a cache line however the memory moved.
+        let c = Scratch::new(1000);
+        assert_eq!(c.len(), 1000);
+        for s in [&c, &Scratch::new(3)] {
+            assert_eq!(s.as_ptr() as usize % ALIGN, 0, "the first value starts a cache line");
+        }
         // Two at once: the second is a new buffer.
         let d = Scratch::new(3);
         assert_ne!(d.as_ptr(), c.as_ptr());

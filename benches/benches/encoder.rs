@@ -35,6 +35,7 @@ fn bench(c: &mut Criterion) {
     g.bench_function("inference_batch1_prepared_bf16", |b| {
         b.iter(|| bf16.forward(one.clone()).into_data())
     });
+
     let ad = dev.clone().autodiff();
     let train = EquiResNetEncoderConfig::new().init(&ad).unwrap();
     let batch = Tensor::<4>::random([64, 3, 76, 76], Distribution::Default, &ad);

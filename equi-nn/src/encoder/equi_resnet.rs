@@ -32,7 +32,7 @@ use super::{FeatureRepresentation, ImageEncoder};
 use crate::error::NnError;
 use crate::field_type::FieldType;
 use crate::geometric_tensor::GeometricTensor;
-use crate::kernels::{forward_conv2d, HostWeights, PreparedConvs};
+use crate::kernels::{forward_conv2d, on_workers, HostWeights, PreparedConvs};
 use crate::normalization::InnerBatchNorm;
 use crate::pointwise::{Nonlinearity, PointwiseNonlinearity};
 use crate::pooling::PointwiseMaxPool;
@@ -422,11 +422,20 @@ impl ExportedEquiResNet {
         FeatureRepresentation::Regular { group_order: self.group_order, fields: self.out_fields }
     }
 
-    /// [`forward`](Self::forward) with `conv(layer, x)` for each of its convolutions.
+    /// [`forward`](Self::forward) with `conv(layer, x)` for each of its convolutions, on the
+    /// thread pool's workers ([`on_workers`]).
     fn forward_with(
         &self,
         images: Tensor<4>,
-        conv: &dyn Fn(&Conv2d, Tensor<4>) -> Tensor<4>,
+        conv: &(dyn Fn(&Conv2d, Tensor<4>) -> Tensor<4> + Sync),
+    ) -> Tensor<2> {
+        on_workers(|| self.forward_on_worker(images, conv))
+    }
+
+    fn forward_on_worker(
+        &self,
+        images: Tensor<4>,
+        conv: &(dyn Fn(&Conv2d, Tensor<4>) -> Tensor<4> + Sync),
     ) -> Tensor<2> {
         let f = |x| self.nonlinearity.apply(x);
         let mut x = f(conv(&self.stem, images));

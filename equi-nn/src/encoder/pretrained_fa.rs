@@ -16,7 +16,7 @@ use super::spatial_softmax::SpatialSoftmax;
 use super::{FeatureRepresentation, ImageEncoder};
 use crate::error::NnError;
 use crate::frame_averaging::{FrameAveraging, FrameAveragingMode};
-use crate::kernels::{HostWeights, PreparedConvs};
+use crate::kernels::{on_workers, HostWeights, PreparedConvs};
 
 /// How the trunk's feature map is pooled.
 #[derive(Config, Debug, Copy, PartialEq, Eq)]
@@ -258,9 +258,11 @@ impl PreparedFaEncoder<'_> {
 }
 
 impl ImageEncoder for PreparedFaEncoder<'_> {
-    /// `[B, 3, S, S]` in [0, 1] -> `[B, features]`, as [`PretrainedFaEncoder`]'s.
+    /// `[B, 3, S, S]` in [0, 1] -> `[B, features]`, as [`PretrainedFaEncoder`]'s, on the thread
+    /// pool's workers ([`on_workers`]).
     fn encode(&self, images: Tensor<4>) -> crate::Result<Tensor<2>> {
-        self.encoder.fa.encode_with(&self.trunk, self.encoder.checked_crop(images)?)
+        let crop = self.encoder.checked_crop(images)?;
+        on_workers(|| self.encoder.fa.encode_with(&self.trunk, crop))
     }
 
     fn output(&self) -> FeatureRepresentation {

@@ -12,7 +12,7 @@ use super::resnet::{ResNet, ResNetConfig};
 use super::spatial_softmax::SpatialSoftmax;
 use super::{FeatureRepresentation, ImageEncoder};
 use crate::error::NnError;
-use crate::kernels::{HostWeights, PreparedConvs};
+use crate::kernels::{on_workers, HostWeights, PreparedConvs};
 
 /// Configuration of a [`ResNetCnnEncoder`]; the defaults are Diffusion Policy's.
 #[derive(Config, Debug)]
@@ -141,10 +141,13 @@ impl PreparedCnnEncoder<'_> {
 }
 
 impl ImageEncoder for PreparedCnnEncoder<'_> {
-    /// `[B, C, H, W] -> [B, features]`, as [`ResNetCnnEncoder`]'s.
+    /// `[B, C, H, W] -> [B, features]`, as [`ResNetCnnEncoder`]'s, on the thread pool's workers
+    /// ([`on_workers`]).
     fn encode(&self, images: Tensor<4>) -> crate::Result<Tensor<2>> {
         let e = self.encoder;
-        e.encode_with("PreparedCnnEncoder", images, |x| e.resnet.prepared_trunk(&self.convs, x))
+        on_workers(|| {
+            e.encode_with("PreparedCnnEncoder", images, |x| e.resnet.prepared_trunk(&self.convs, x))
+        })
     }
 
     fn output(&self) -> FeatureRepresentation {

@@ -20,6 +20,8 @@
 //! - [`heap`]: [`keep_freed_memory`], the allocator setting that keeps tensor buffers off
 //!   fresh pages; a program calls it once at start. `scratch`: per-thread work buffers that
 //!   the Winograd paths reuse from call to call.
+//! - [`workers`]: [`on_workers`], a whole forward on the thread pool, so that its parallel
+//!   steps are not each handed over from the caller's thread (the prepared encoders use it).
 
 use burn::backend::tensor::FloatTensor;
 use burn::backend::Backend;
@@ -40,6 +42,7 @@ pub mod slope;
 pub mod tiled_conv;
 pub mod weight_grad;
 pub mod winograd;
+pub mod workers;
 
 #[cfg(test)]
 pub(crate) mod testing;
@@ -53,6 +56,7 @@ pub use max_pool::max_pool2d;
 pub use prepared_conv::{PreparedConv2d, PreparedConvs};
 pub use resample::{resample_copies, SourceMap};
 pub use slope::slope_op;
+pub use workers::on_workers;
 
 /// Whether `device` is a CPU backend (flex or ndarray, with or without autodiff), where host
 /// products and this module's backward apply.

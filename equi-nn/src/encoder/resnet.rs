@@ -11,7 +11,7 @@ use burn::config::Config;
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 
-use crate::kernels::{forward_conv2d, PreparedConvs};
+use crate::kernels::{forward_conv2d, on_workers, PreparedConvs};
 
 /// A convolution's forward: `forward_conv2d` or a prepared layer's.
 type Conv<'c> = dyn Fn(&Conv2d, Tensor<4>) -> Tensor<4> + 'c;
@@ -230,9 +230,10 @@ impl ResNet {
         PreparedConvs::new(std::iter::once(&self.conv1).chain(convs))
     }
 
-    /// [`trunk`](Self::trunk) with the convolutions of [`prepare`](Self::prepare).
+    /// [`trunk`](Self::trunk) with the convolutions of [`prepare`](Self::prepare), on the thread
+    /// pool's workers ([`on_workers`]).
     pub fn prepared_trunk(&self, prepared: &PreparedConvs, x: Tensor<4>) -> Tensor<4> {
-        self.trunk_with(x, &|conv, x| prepared.forward(conv, x))
+        on_workers(|| self.trunk_with(x, &|conv, x| prepared.forward(conv, x)))
     }
 
     /// [`trunk`](Self::trunk) with `conv(layer, x)` for each of its convolutions.

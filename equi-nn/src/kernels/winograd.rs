@@ -299,7 +299,7 @@ impl Layer {
 
     /// How many chunks `rows` tile rows (over all images) are cut into, each of at least
     /// `min_rows` (but one) and with its V and Mt within the budget, and whether they run one
-    /// per core. Where V and Mt outweigh the filters, at least one chunk per thread: each then
+    /// per core. Where V and Mt outweigh the filters, a multiple of the thread count: each then
     /// runs on one core, whose cache keeps what its transforms write and its products read (its
     /// steps' own parallel loops still take idle threads). Elsewhere each step is split over
     /// the threads.
@@ -308,7 +308,7 @@ impl Layer {
         let chunks = rows.div_ceil(per_chunk.clamp(1, rows));
         let per_core = rows * self.tx * (self.c_in + self.c_out) > self.c_in * self.c_out;
         match per_core {
-            true => (chunks.max(rayon::current_num_threads()).min(rows), true),
+            true => (chunks.next_multiple_of(rayon::current_num_threads()).min(rows), true),
             false => (chunks, false),
         }
     }

@@ -27,7 +27,8 @@ use burn::tensor::{DType, Tensor, TensorData};
 use equi_nn::kernels::is_cpu;
 
 use super::conv1d_op::{matmul_conv1d, Geometry};
-use super::skinny_matmul::{HostWeights, SkinnyWeights, MAX_SKINNY_N};
+use super::skinny_matmul::{SkinnyWeights, MAX_SKINNY_N};
+use super::HostWeights;
 use crate::error::DiffusionError;
 
 /// A `Conv1d` or `ConvTranspose1d` (dilation 1, one group) as a matrix product.

@@ -5,7 +5,7 @@
 //! - [`MatmulConv1d`]: a 1-D (transposed) convolution as one matrix product, its weight laid out
 //!   once; on the CPU its product is one differentiable operation (`conv1d_op.rs`), and one with
 //!   a few columns, as batch-1 sampling runs, reads the weights once, packed in row panels
-//!   (`skinny_matmul.rs`), in f32 or, by choice ([`HostWeights`]), in bfloat16.
+//!   (equi-nn's `kernels::skinny_matmul`), in f32 or, by choice ([`HostWeights`]), in bfloat16.
 //! - [`mish`](mod@mish): Mish as one pass with one `exp` per element, forward and backward.
 
 // The backend extensions name ndarray, which burn 0.22 deprecates in favour of flex.
@@ -14,8 +14,8 @@ mod conv1d_op;
 mod matmul_conv;
 #[allow(deprecated)]
 pub mod mish;
-mod skinny_matmul;
+use equi_nn::kernels::skinny_matmul;
 
+pub use equi_nn::kernels::HostWeights;
 pub use matmul_conv::MatmulConv1d;
 pub use mish::mish;
-pub use skinny_matmul::HostWeights;

@@ -11,6 +11,8 @@
 //!   both share;
 //!   [`weight_grad`](mod@weight_grad): the weight gradient's products over patches built on
 //!   the host.
+//! - [`skinny_matmul`]: `W x` for a few columns `x`, `W` packed once into row panels (f32 or
+//!   bfloat16): the head of a prepared encoder, and the U-Net's products at batch 1.
 //! - [`group_norm`](mod@group_norm): GroupNorm forward and backward in one pass each.
 //! - [`elu`](mod@elu): ELU as one pass, differentiated by [`slope_op`].
 //! - [`max_pool`]: max pooling in two vectorised passes, without the argmax; its backward finds
@@ -38,6 +40,7 @@ pub mod patch_bf16;
 pub mod prepared_conv;
 pub mod resample;
 pub(crate) mod scratch;
+pub mod skinny_matmul;
 pub mod slope;
 pub mod tiled_conv;
 pub mod weight_grad;

@@ -7,8 +7,9 @@
 //! - layers that [`winograd::applies`] to and whose output is at least 2x2 (one whole tile):
 //!   [`winograd::conv2d_with`], the same bits as the unprepared Winograd path;
 //! - a kernel that covers its whole unpadded input (output 1x1: the paper encoder's head) is
-//!   the product `x [B, C_in k_h k_w] x w^T [C_in k_h k_w, C_out] + b`: one read of the weights
-//!   instead of a transform four times their size;
+//!   the product `w [C_out, C_in k_h k_w] x x^T + b`: at batches up to [`MAX_SKINNY_N`], one
+//!   read of the weights packed once ([`SkinnyWeights`], in bfloat16 under
+//!   [`PreparedConvs::with_host_weights`]), elsewhere burn's matmul;
 //! - other layers with outputs of fewer than [`FEW_OUTPUTS`] positions per image (ResNet-18's
 //!   last stride-2 layers under Frame Averaging: 3x3) are one product
 //!   `w [C_out, C_in k_h k_w] x cols^T` over the patches of every image, with the filters in
@@ -32,6 +33,7 @@ use std::sync::OnceLock;
 
 use super::conv2d::options_of;
 use super::patch_bf16::PatchPairs;
+use super::skinny_matmul::{SkinnyWeights, MAX_SKINNY_N};
 use super::{forward_conv2d, plain_flex_f32, values_of, winograd, HostWeights};
 
 /// One layer's prepared Winograd filters, bias and options.
@@ -165,6 +167,12 @@ pub struct PreparedConv2d<'a> {
     /// to: its filters in bfloat16 pairs, built by the first forward that takes that path (the
     /// head, whose kernel covers its input, never does).
     pairs: Option<OnceLock<PatchPairs>>,
+    /// For a kernel that covers its input: its weights packed for the product with a few
+    /// columns, and its bias, built by the first forward that takes that path (`None` off flex
+    /// f32).
+    head: OnceLock<Option<(SkinnyWeights, Option<Vec<f32>>)>>,
+    /// The precision of the head's packed weights.
+    head_weights: HostWeights,
 }
 
 /// An f32 flex tensor's values (`None` elsewhere).
@@ -195,14 +203,22 @@ impl<'a> PreparedConv2d<'a> {
                 .map(|w| (w, conv.bias.as_ref().and_then(|b| flex_f32(b.val())))),
             _ => None,
         };
-        Self { conv, winograd, host, pairs: None }
+        Self {
+            conv,
+            winograd,
+            host,
+            pairs: None,
+            head: OnceLock::new(),
+            head_weights: HostWeights::F32,
+        }
     }
 
     /// Rounds this layer's products to bfloat16: the Winograd filters
     /// ([`winograd::Filters::to_bf16`]), or, for another layer that [`PatchPairs::applies`]
-    /// to, its paired filters at their first use (a kernel that covers its whole input keeps
-    /// its f32 product).
+    /// to, its paired filters at their first use; a kernel that covers its whole input, its
+    /// packed weights.
     fn round_to_bf16(&mut self) {
+        self.head_weights = HostWeights::Bf16;
         if let Some(layer) = self.winograd.as_mut() {
             layer.filters = layer.filters.to_bf16();
             return;
@@ -237,6 +253,11 @@ impl<'a> PreparedConv2d<'a> {
             // The kernel covers the input: one product (output [B, C_out, 1, 1]).
             let [b, c_out] = [xs[0], ws[0]];
             let k = ws[1] * ws[2] * ws[3];
+            if (1..=MAX_SKINNY_N).contains(&b) && xs[1] == ws[1] {
+                if let Some((w, bias)) = self.head.get_or_init(|| self.packed_head()) {
+                    return head_product(x, w, bias.as_deref());
+                }
+            }
             let y = x.reshape([b, k]).matmul(weight.reshape([c_out, k]).transpose());
             let y = match &self.conv.bias {
                 Some(bias) => y + bias.val().reshape([1, c_out]),
@@ -275,6 +296,37 @@ impl<'a> PreparedConv2d<'a> {
     }
 }
 
+impl PreparedConv2d<'_> {
+    /// The layer's weights `[C_out, C_in k_h k_w]` packed in [`Self::head_weights`], and its
+    /// bias (`None` off flex f32).
+    fn packed_head(&self) -> Option<(SkinnyWeights, Option<Vec<f32>>)> {
+        let [c_out, c_in, kh, kw] = self.conv.weight.dims();
+        let w = flex_f32(self.conv.weight.val())?;
+        let bias = match &self.conv.bias {
+            Some(b) => Some(flex_f32(b.val())?),
+            None => None,
+        };
+        Some((SkinnyWeights::pack(&w, c_out, c_in * kh * kw, self.head_weights), bias))
+    }
+}
+
+/// `x [B, C_in, k_h, k_w] -> [B, C_out, 1, 1]`: `w x^T + bias` with `x` on flex f32 and `B`
+/// at most [`MAX_SKINNY_N`].
+fn head_product(x: Tensor<4>, w: &SkinnyWeights, bias: Option<&[f32]>) -> Tensor<4> {
+    let [b, c, kh, kw] = x.dims();
+    let k = c * kh * kw;
+    let device = x.device();
+    let xv = x.into_data().try_to_vec::<f32>().expect("a flex f32 tensor's values");
+    // [B, K] -> [K, B], the product's columns.
+    let cols: Vec<f32> = (0..k * b).map(|i| xv[(i % b) * k + i / b]).collect();
+    let y = w.matmul(&cols, b);
+    let c_out = w.rows();
+    let out: Vec<f32> = (0..b * c_out)
+        .map(|i| y[(i % c_out) * b + i / c_out] + bias.map_or(0.0, |bias| bias[i % c_out]))
+        .collect();
+    Tensor::from_data(TensorData::new(out, [b, c_out, 1, 1]), &device)
+}
+
 /// The prepared forms of a module's convolutions, found by the layer they were prepared from
 /// (a module's forward runs with `|conv, x| prepared.forward(conv, x)` in place of
 /// [`forward_conv2d`]).
@@ -290,9 +342,10 @@ impl<'a> PreparedConvs<'a> {
     }
 
     /// The same layers with their products in `precision`: for [`HostWeights::Bf16`], the
-    /// Winograd layers' ([`winograd::Filters::to_bf16`]) and, on CPUs with AVX512-BF16, those
-    /// of the other layers that [`PatchPairs::applies`] to; 1x1 kernels and the head's
-    /// product stay f32. [`HostWeights::F32`] leaves every layer as it is.
+    /// Winograd layers' ([`winograd::Filters::to_bf16`]), on CPUs with AVX512-BF16 those of
+    /// the other layers that [`PatchPairs::applies`] to, and the weights of a head whose
+    /// kernel covers its input; 1x1 kernels stay f32. [`HostWeights::F32`] leaves every layer
+    /// as it is.
     pub fn with_host_weights(mut self, precision: HostWeights) -> Self {
         if precision == HostWeights::Bf16 {
             self.convs.iter_mut().for_each(PreparedConv2d::round_to_bf16);
@@ -328,7 +381,8 @@ mod tests {
     fn computes_the_layers_forward() {
         let device = Device::flex();
         // (input, output channels, kernel, stride, padding): Winograd (72 and 9 px, the paper's
-        // widths), a 1x1 output (the paper's head, 3x3 on 3x3 unpadded), a 3x3 output (Winograd
+        // widths), a 1x1 output (the paper's head, 3x3 on 3x3 unpadded, at batch 1 and 3: the
+        // packed product's columns), a 3x3 output (Winograd
         // on two partial tiles), a 5x5 stem and a 1x1 shortcut (im2col), ResNet-18's last
         // stride-2 3x3 and 1x1 layers under Frame Averaging and a padded 3x3 output (one
         // product over the batch), its 10x10 stride-2 shortcut and a 7x6 output (im2col).
@@ -336,6 +390,7 @@ mod tests {
             ([1, 64, 12, 12], 64, 3, 1, 1),
             ([2, 128, 9, 9], 64, 3, 1, 1),
             ([1, 96, 3, 3], 80, 3, 1, 0),
+            ([3, 96, 3, 3], 80, 3, 1, 0),
             ([3, 64, 5, 5], 64, 3, 1, 0),
             ([1, 3, 16, 16], 16, 5, 1, 0),
             ([1, 64, 9, 9], 128, 1, 1, 0),
@@ -369,8 +424,8 @@ mod tests {
     }
 
     /// With bfloat16 products the Winograd layers and the paired patch layers move by the
-    /// rounding of their operands (8 significant bits) and no further; 1x1 kernels and the
-    /// head's product keep their bits.
+    /// rounding of their operands (8 significant bits) and the head by that of its weights, no
+    /// further; 1x1 kernels keep their bits.
     #[test]
     fn bf16_products_stay_within_their_rounding() {
         let device = Device::flex();
@@ -378,7 +433,7 @@ mod tests {
         // (input, output channels, kernel, stride, padding, rounded): Winograd at the paper's
         // widths (a 24 px, the 18 and 9 px maps) and an odd channel count (3.6e-3 to 4.5e-3 of
         // the largest output); the C8 stem (5x5), FA8's 7x7 stem and a stride-2 3x3 layer
-        // where the CPU pairs them; a 1x1 shortcut and the head.
+        // where the CPU pairs them; a 1x1 shortcut; the head at batch 1 and 2 (its weights).
         let cases = [
             ([1, 64, 24, 24], 64, 3, 1, 1, true),
             ([1, 256, 18, 18], 256, 3, 1, 1, true),
@@ -388,7 +443,8 @@ mod tests {
             ([2, 3, 24, 24], 64, 7, 2, 3, paired),
             ([2, 64, 10, 10], 128, 3, 2, 1, paired),
             ([2, 64, 10, 10], 128, 1, 2, 0, false),
-            ([1, 96, 3, 3], 80, 3, 1, 0, false),
+            ([1, 96, 3, 3], 80, 3, 1, 0, true),
+            ([2, 512, 3, 3], 1024, 3, 1, 0, true),
         ];
         for (xs, c_out, k, s, p, rounded) in cases {
             let conv = Conv2dConfig::new([xs[1], c_out], [k, k])
@@ -402,7 +458,7 @@ mod tests {
             let e = max_rel(&got, &expected);
             let tolerance = if rounded { 1e-2 } else { 1e-5 };
             assert!(e <= tolerance, "{xs:?} -> {c_out} k{k}: {e:.2e} against {tolerance:.1e}");
-            assert_eq!(e > 1e-5, rounded, "{xs:?} k{k}: {e:.2e}, rounded only where paired");
+            assert_eq!(e > 1e-5, rounded, "{xs:?} k{k}: {e:.2e}, rounded only where bf16 applies");
         }
     }
 

@@ -139,7 +139,7 @@ pub enum SamplerKind {
 }
 
 /// The precision of the weights that sampling on a CPU device reads: the U-Net's at batch 1
-/// and 2, and the prepared encoder's convolutions (but 1x1 kernels and the head).
+/// and 2, and the prepared encoder's convolutions (but 1x1 kernels; the head's weights alone).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize, ValueEnum)]
 #[serde(rename_all = "kebab-case")]
 pub enum Precision {

@@ -1,8 +1,9 @@
 //! `W [M, K] @ X [K, N]` on the host for a small `N`, with `W` packed once into row panels.
 //!
 //! A U-Net step at batch 1 multiplies every weight matrix by a few columns (`N` = the horizon
-//! at that level, 16, 8 or 4): each weight is used `N` times per step and the product should be
-//! bound by reading `W`. Read row-major, a block of rows is as many memory streams, `K` floats
+//! at that level, 16, 8 or 4), and an encoder's head whose kernel covers its input by the
+//! batch: each weight is used `N` times per call and the product should be bound by reading
+//! `W`. Read row-major, a block of rows is as many memory streams, `K` floats
 //! apart; at the U-Net's widths (`K` = 2048 x 5 floats = 40 KiB) those rows fall in one L1
 //! set and evict each other. [`SkinnyWeights`] stores `W` as panels of [`PANEL`] rows, each
 //! panel `K` groups of [`PANEL`] values (`packed[(p K + j) P + l] = W[p P + l, j]`, rows past
@@ -17,7 +18,7 @@
 use burn::tensor::bf16;
 use rayon::prelude::*;
 
-pub use equi_nn::kernels::HostWeights;
+use super::HostWeights;
 
 /// Widest `N` the packed product takes; wider products go to the general GEMM.
 pub const MAX_SKINNY_N: usize = 32;
@@ -185,7 +186,9 @@ fn panel_portable<T: Weight, const C: usize>(w: &[T], x: &[f32], n: usize, c0: u
 
 /// `sums[c][l] = sum_j W[l, j] x[j, c0 + c]` over one panel: per `j` one vector of the panel's
 /// weights times `C` broadcast values of `x`; fused multiply-adds only where the CPU has them
-/// (elsewhere `mul_add` is a slow library call).
+/// (elsewhere `mul_add` is a slow library call). Under four columns, `4 / C` neighbouring `j`
+/// go to separate sums, added at the end, so that at least four multiply-adds are in flight
+/// (one column alone would wait on each one's latency).
 #[inline(always)]
 fn panel<T: Weight, const C: usize, const FMA: bool>(
     w: &[T],
@@ -193,19 +196,43 @@ fn panel<T: Weight, const C: usize, const FMA: bool>(
     n: usize,
     c0: usize,
 ) -> Sums {
-    let mut acc = [[0f32; PANEL]; C];
-    for (wj, xj) in w.chunks_exact(PANEL).zip(x.chunks_exact(n)) {
-        let wv: [f32; PANEL] = std::array::from_fn(|l| wj[l].widen());
-        let xs: &[f32; C] = xj[c0..c0 + C].try_into().expect("C columns");
-        for (a, &xv) in acc.iter_mut().zip(xs) {
-            for (s, &wl) in a.iter_mut().zip(&wv) {
-                *s = if FMA { wl.mul_add(xv, *s) } else { *s + wl * xv };
+    let splits = (4 / C).max(1);
+    let mut acc = [[[0f32; PANEL]; C]; 4];
+    let (ws, xs) = (w.chunks_exact(PANEL * splits), x.chunks_exact(n * splits));
+    let (w_rest, x_rest) = (ws.remainder(), xs.remainder());
+    for (wj, xj) in ws.zip(xs) {
+        for (u, a) in acc.iter_mut().enumerate().take(splits) {
+            step::<T, C, FMA>(a, &wj[u * PANEL..], &xj[u * n + c0..]);
+        }
+    }
+    for (wj, xj) in w_rest.chunks_exact(PANEL).zip(x_rest.chunks_exact(n)) {
+        step::<T, C, FMA>(&mut acc[0], wj, &xj[c0..]);
+    }
+    let mut sums = [[0f32; PANEL]; COLUMNS];
+    for a in &acc[..splits] {
+        for (s, p) in sums.iter_mut().zip(a) {
+            for (v, q) in s.iter_mut().zip(p) {
+                *v += q;
             }
         }
     }
-    let mut sums = [[0f32; PANEL]; COLUMNS];
-    sums[..C].copy_from_slice(&acc);
     sums
+}
+
+/// One `j` of [`panel`]: `acc[c] += W[., j] x[j, c]` for the `C` columns that `xj` starts at.
+#[inline(always)]
+fn step<T: Weight, const C: usize, const FMA: bool>(
+    acc: &mut [[f32; PANEL]; C],
+    wj: &[T],
+    xj: &[f32],
+) {
+    let wv: [f32; PANEL] = std::array::from_fn(|l| wj[l].widen());
+    let xs: &[f32; C] = xj[..C].try_into().expect("C columns");
+    for (a, &xv) in acc.iter_mut().zip(xs) {
+        for (s, &wl) in a.iter_mut().zip(&wv) {
+            *s = if FMA { wl.mul_add(xv, *s) } else { *s + wl * xv };
+        }
+    }
 }
 
 #[cfg(test)]

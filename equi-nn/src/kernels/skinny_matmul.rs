@@ -5,11 +5,11 @@
 //! batch: each weight is used `N` times per call and the product should be bound by reading
 //! `W`. Read row-major, a block of rows is as many memory streams, `K` floats
 //! apart; at the U-Net's widths (`K` = 2048 x 5 floats = 40 KiB) those rows fall in one L1
-//! set and evict each other. [`SkinnyWeights`] stores `W` as panels of `P` rows (one vector:
-//! 16 on a CPU with AVX-512, 8 elsewhere), each panel `K` groups of `P` values (`packed[(p K +
-//! j) P + l] = W[p P + l, j]`, rows past `M` zero): the product reads one sequential stream, a
-//! vector of a panel's weights at a time, multiplied by `N` broadcast values of `X` into `P x
-//! N` sums held in registers. Panels are split across threads.
+//! set and evict each other. [`SkinnyWeights`] stores `W` as panels of [`PANEL`] rows, each
+//! panel `K` groups of [`PANEL`] values (`packed[(p K + j) P + l] = W[p P + l, j]`, rows past
+//! `M` zero): the product reads one sequential stream, a vector of a panel's weights at a time,
+//! multiplied by `N` broadcast values of `X` into `P x N` sums held in registers. Panels are
+//! split across threads.
 //!
 //! In bfloat16 ([`HostWeights::Bf16`]) the stream is half the bytes: each group of weights is
 //! widened to f32 (exact: a bfloat16 is the top half of an f32) before its products, which
@@ -23,20 +23,8 @@ use super::HostWeights;
 /// Widest `N` the packed product takes; wider products go to the general GEMM.
 pub const MAX_SKINNY_N: usize = 32;
 
-/// Rows per panel: one 8-lane vector of f32 (AVX2 and elsewhere).
-const PANEL: usize = 8;
-
-/// Rows per panel on a CPU with AVX-512: one 16-lane vector.
-const WIDE_PANEL: usize = 16;
-
-/// The panel height this CPU's widest vectors hold.
-fn panel_rows() -> usize {
-    #[cfg(target_arch = "x86_64")]
-    if is_x86_feature_detected!("avx512f") {
-        return WIDE_PANEL;
-    }
-    PANEL
-}
+/// Rows per panel: one 8-lane vector of f32.
+pub const PANEL: usize = 8;
 
 /// Columns of `X` per pass over a panel (as many sums as the registers hold).
 const COLUMNS: usize = 8;
@@ -46,8 +34,6 @@ const COLUMNS: usize = 8;
 pub struct SkinnyWeights {
     m: usize,
     k: usize,
-    /// Rows per panel ([`PANEL`], or [`WIDE_PANEL`] on AVX-512).
-    panel: usize,
     data: Packed,
 }
 
@@ -65,19 +51,18 @@ impl SkinnyWeights {
     /// If `w.len() != m * k`.
     pub fn pack(w: &[f32], m: usize, k: usize, precision: HostWeights) -> Self {
         assert_eq!(w.len(), m * k, "SkinnyWeights: w has {} values, not {m} x {k}", w.len());
-        let p = panel_rows();
-        let panels = m.div_ceil(p);
-        let mut packed = vec![0f32; panels * k * p];
+        let panels = m.div_ceil(PANEL);
+        let mut packed = vec![0f32; panels * k * PANEL];
         // Blocks of 64 columns, so the part of the panel being written stays in L1.
         const BLOCK: usize = 64;
-        packed.par_chunks_mut(k * p).enumerate().for_each(|(i, panel)| {
-            let rows = p.min(m - i * p);
+        packed.par_chunks_mut(k * PANEL).enumerate().for_each(|(p, panel)| {
+            let rows = PANEL.min(m - p * PANEL);
             for j0 in (0..k).step_by(BLOCK) {
                 let j1 = (j0 + BLOCK).min(k);
-                let dst = &mut panel[j0 * p..j1 * p];
+                let dst = &mut panel[j0 * PANEL..j1 * PANEL];
                 for l in 0..rows {
-                    let row = &w[(i * p + l) * k + j0..(i * p + l) * k + j1];
-                    for (d, &v) in dst.chunks_exact_mut(p).zip(row) {
+                    let row = &w[(p * PANEL + l) * k + j0..(p * PANEL + l) * k + j1];
+                    for (d, &v) in dst.chunks_exact_mut(PANEL).zip(row) {
                         d[l] = v;
                     }
                 }
@@ -87,7 +72,7 @@ impl SkinnyWeights {
             HostWeights::F32 => Packed::F32(packed),
             HostWeights::Bf16 => Packed::Bf16(to_bf16_bits(&packed)),
         };
-        Self { m, k, panel: p, data }
+        Self { m, k, data }
     }
 
     /// Rows `M`.
@@ -119,13 +104,12 @@ impl SkinnyWeights {
 
     fn panels<T: Weight>(&self, w: &[T], x: &[f32], n: usize) -> Vec<f32> {
         let k = self.k;
-        let p = self.panel;
-        let mut out = vec![0f32; self.m.div_ceil(p) * p * n];
-        out.par_chunks_mut(p * n).zip(w.par_chunks(k * p)).for_each(|(o, panel)| {
+        let mut out = vec![0f32; self.m.div_ceil(PANEL) * PANEL * n];
+        out.par_chunks_mut(PANEL * n).zip(w.par_chunks(k * PANEL)).for_each(|(o, panel)| {
             let mut c0 = 0;
             while c0 < n {
                 let width = COLUMNS.min(n - c0);
-                let sums = run(panel, x, n, c0, width, p);
+                let sums = run(panel, x, n, c0, width);
                 for (l, row) in o.chunks_exact_mut(n).enumerate() {
                     for c in 0..width {
                         row[c0 + c] = sums[c][l];
@@ -164,12 +148,10 @@ impl Weight for u16 {
 }
 
 /// Sums of one panel for columns `c0 .. c0 + width` of `x [K, n]`, `sums[c][l]` for row `l`.
-/// (`PANEL` rows use the first 8 lanes.)
-type Sums = [[f32; WIDE_PANEL]; COLUMNS];
+type Sums = [[f32; PANEL]; COLUMNS];
 
-/// [`panel`] for `width` columns of a panel of `rows` ([`PANEL`] or [`WIDE_PANEL`]), on the
-/// widest vector instructions the CPU has.
-fn run<T: Weight>(panel: &[T], x: &[f32], n: usize, c0: usize, width: usize, rows: usize) -> Sums {
+/// [`panel`] for `width` columns, on the widest vector instructions the CPU has.
+fn run<T: Weight>(panel: &[T], x: &[f32], n: usize, c0: usize, width: usize) -> Sums {
     macro_rules! widths {
         ($f:ident) => {
             match width {
@@ -185,12 +167,6 @@ fn run<T: Weight>(panel: &[T], x: &[f32], n: usize, c0: usize, width: usize, row
         };
     }
     #[cfg(target_arch = "x86_64")]
-    if rows == WIDE_PANEL {
-        // SAFETY: wide panels are only packed where the CPU has AVX-512 (`panel_rows`).
-        return unsafe { widths!(panel_avx512) };
-    }
-    assert_eq!(rows, PANEL, "panels are {PANEL} or, on AVX-512, {WIDE_PANEL} rows");
-    #[cfg(target_arch = "x86_64")]
     if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
         // SAFETY: the features `panel_avx2` is compiled for were detected above.
         return unsafe { widths!(panel_avx2) };
@@ -199,19 +175,13 @@ fn run<T: Weight>(panel: &[T], x: &[f32], n: usize, c0: usize, width: usize, row
 }
 
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,avx2,fma")]
-unsafe fn panel_avx512<T: Weight, const C: usize>(w: &[T], x: &[f32], n: usize, c0: usize) -> Sums {
-    panel::<T, C, true, WIDE_PANEL>(w, x, n, c0)
-}
-
-#[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn panel_avx2<T: Weight, const C: usize>(w: &[T], x: &[f32], n: usize, c0: usize) -> Sums {
-    panel::<T, C, true, PANEL>(w, x, n, c0)
+    panel::<T, C, true>(w, x, n, c0)
 }
 
 fn panel_portable<T: Weight, const C: usize>(w: &[T], x: &[f32], n: usize, c0: usize) -> Sums {
-    panel::<T, C, false, PANEL>(w, x, n, c0)
+    panel::<T, C, false>(w, x, n, c0)
 }
 
 /// `sums[c][l] = sum_j W[l, j] x[j, c0 + c]` over one panel: per `j` one vector of the panel's
@@ -220,25 +190,25 @@ fn panel_portable<T: Weight, const C: usize>(w: &[T], x: &[f32], n: usize, c0: u
 /// go to separate sums, added at the end, so that at least four multiply-adds are in flight
 /// (one column alone would wait on each one's latency).
 #[inline(always)]
-fn panel<T: Weight, const C: usize, const FMA: bool, const P: usize>(
+fn panel<T: Weight, const C: usize, const FMA: bool>(
     w: &[T],
     x: &[f32],
     n: usize,
     c0: usize,
 ) -> Sums {
     let splits = (4 / C).max(1);
-    let mut acc = [[[0f32; P]; C]; 4];
-    let (ws, xs) = (w.chunks_exact(P * splits), x.chunks_exact(n * splits));
+    let mut acc = [[[0f32; PANEL]; C]; 4];
+    let (ws, xs) = (w.chunks_exact(PANEL * splits), x.chunks_exact(n * splits));
     let (w_rest, x_rest) = (ws.remainder(), xs.remainder());
     for (wj, xj) in ws.zip(xs) {
         for (u, a) in acc.iter_mut().enumerate().take(splits) {
-            step::<T, C, FMA, P>(a, &wj[u * P..], &xj[u * n + c0..]);
+            step::<T, C, FMA>(a, &wj[u * PANEL..], &xj[u * n + c0..]);
         }
     }
-    for (wj, xj) in w_rest.chunks_exact(P).zip(x_rest.chunks_exact(n)) {
-        step::<T, C, FMA, P>(&mut acc[0], wj, &xj[c0..]);
+    for (wj, xj) in w_rest.chunks_exact(PANEL).zip(x_rest.chunks_exact(n)) {
+        step::<T, C, FMA>(&mut acc[0], wj, &xj[c0..]);
     }
-    let mut sums = [[0f32; WIDE_PANEL]; COLUMNS];
+    let mut sums = [[0f32; PANEL]; COLUMNS];
     for a in &acc[..splits] {
         for (s, p) in sums.iter_mut().zip(a) {
             for (v, q) in s.iter_mut().zip(p) {
@@ -251,12 +221,12 @@ fn panel<T: Weight, const C: usize, const FMA: bool, const P: usize>(
 
 /// One `j` of [`panel`]: `acc[c] += W[., j] x[j, c]` for the `C` columns that `xj` starts at.
 #[inline(always)]
-fn step<T: Weight, const C: usize, const FMA: bool, const P: usize>(
-    acc: &mut [[f32; P]; C],
+fn step<T: Weight, const C: usize, const FMA: bool>(
+    acc: &mut [[f32; PANEL]; C],
     wj: &[T],
     xj: &[f32],
 ) {
-    let wv: [f32; P] = std::array::from_fn(|l| wj[l].widen());
+    let wv: [f32; PANEL] = std::array::from_fn(|l| wj[l].widen());
     let xs: &[f32; C] = xj[..C].try_into().expect("C columns");
     for (a, &xv) in acc.iter_mut().zip(xs) {
         for (s, &wl) in a.iter_mut().zip(&wv) {
@@ -311,16 +281,7 @@ mod tests {
         let w: Vec<f32> = (0..PANEL * k).map(|i| (i % 13) as f32 - 6.0).collect();
         let x: Vec<f32> = (0..k * n).map(|i| (i % 7) as f32 * 0.5).collect();
         let portable = panel_portable::<f32, 8>(&w, &x, n, 0);
-        assert_eq!(portable, run(&w, &x, n, 0, 8, PANEL));
-        // The 16-row panels of AVX-512 against the same sums, one column and eight.
-        #[cfg(target_arch = "x86_64")]
-        if is_x86_feature_detected!("avx512f") {
-            let w: Vec<f32> = (0..WIDE_PANEL * k).map(|i| (i % 13) as f32 - 6.0).collect();
-            let wide = panel::<f32, 8, false, WIDE_PANEL>(&w, &x, n, 0);
-            assert_eq!(wide, run(&w, &x, n, 0, 8, WIDE_PANEL));
-            let one = panel::<f32, 1, false, WIDE_PANEL>(&w, &x, n, 3);
-            assert_eq!(one, run(&w, &x, n, 3, 1, WIDE_PANEL));
-        }
+        assert_eq!(portable, run(&w, &x, n, 0, 8));
     }
 
     #[test]

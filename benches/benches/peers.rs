@@ -353,6 +353,24 @@ fn cpu_model() -> String {
         .unwrap_or_else(|| "unknown CPU".into())
 }
 
+/// The vector extensions that pick equi's kernels: AVX-512 and AVX512-BF16 (the paired bf16
+/// products) or AVX2 with FMA.
+fn vector_extensions() -> &'static str {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if is_x86_feature_detected!("avx512bf16") {
+            return "AVX-512, AVX512-BF16";
+        }
+        if is_x86_feature_detected!("avx512f") {
+            return "AVX-512 without AVX512-BF16";
+        }
+        if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
+            return "AVX2 and FMA, no AVX-512";
+        }
+    }
+    "no AVX2"
+}
+
 fn main() {
     equi_nn::kernels::keep_freed_memory();
     // cargo passes `--bench`; a filter argument picks one group (encoder or chunk).
@@ -380,7 +398,11 @@ fn main() {
         notes = chunk_rows(&python, &scripts, &unet_py, &mut rows);
     }
     let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
-    println!("\n{} ({threads} threads); PyTorch with 2 threads, equi on flex\n", cpu_model());
+    println!(
+        "\n{} ({}; {threads} threads); PyTorch with 2 threads, equi on flex\n",
+        cpu_model(),
+        vector_extensions()
+    );
     println!("| workload | PyTorch (ms) | equi (ms) | PyTorch / equi |");
     println!("|---|---:|---:|---:|");
     for r in &rows {

@@ -20,7 +20,7 @@ use burn::tensor::ops::ConvOptions;
 use rayon::prelude::*;
 use std::ops::Range;
 
-use super::bf16_pairs::{has_bf16, rounded};
+use super::bf16_pairs::{has_bf16, round_all, rounded};
 use super::scratch::Scratch;
 use super::Shared;
 
@@ -255,7 +255,7 @@ pub fn conv2d_with(
             match &filters.u {
                 Operands::F32(u) => products(v, u, strip, c_in, c_out, m),
                 Operands::Rounded(u) => {
-                    v.par_iter_mut().for_each(|x| *x = rounded(*x));
+                    round_all(v);
                     products(v, u, strip, c_in, c_out, m)
                 }
                 Operands::Pairs(_) => unreachable!("paired filters take the paired path above"),

@@ -121,15 +121,7 @@ const EVEN: [i32; 16] = {
     }
     idx
 };
-const ODD: [i32; 16] = {
-    let mut idx = EVEN;
-    let mut i = 0;
-    while i < 16 {
-        idx[i] += 1;
-        i += 1;
-    }
-    idx
-};
+const ODD: [i32; 16] = plus(EVEN, 1);
 /// Indices that interleave two 16-lane vectors `a`, `b` as `a0 b0 a1 b1 ..`: lanes 0-7 of
 /// each (`LOW`), then lanes 8-15 (`HIGH`).
 const LOW: [i32; 16] = {
@@ -142,15 +134,17 @@ const LOW: [i32; 16] = {
     }
     idx
 };
-const HIGH: [i32; 16] = {
-    let mut idx = LOW;
+const HIGH: [i32; 16] = plus(LOW, 8);
+
+/// `idx` with `k` added to every index.
+const fn plus(mut idx: [i32; 16], k: i32) -> [i32; 16] {
     let mut i = 0;
     while i < 16 {
-        idx[i] += 8;
+        idx[i] += k;
         i += 1;
     }
     idx
-};
+}
 
 impl Chunk<'_> {
     /// `a = A [E, C_in / 2, t16]`: the transformed tiles of channels `2k, 2k + 1` as pairs,
@@ -345,6 +339,15 @@ mod tests {
     use crate::kernels::bf16_pairs::{has_bf16, rounded};
     use crate::kernels::testing::{direct_f64, host_values, max_rel};
     use burn::tensor::ops::ConvOptions;
+
+    #[test]
+    fn lane_indices_split_and_interleave_as_documented() {
+        use super::{EVEN, HIGH, LOW, ODD};
+        assert!((0..16).all(|i| EVEN[i] == 2 * i as i32 && ODD[i] == 2 * i as i32 + 1));
+        let (a, b) = (|i: usize| i as i32, |i: usize| 16 + i as i32);
+        let interleaved: Vec<i32> = (0..16).flat_map(|i| [a(i), b(i)]).collect();
+        assert_eq!([LOW, HIGH].concat(), interleaved);
+    }
 
     #[test]
     fn equals_the_f32_products_of_the_same_rounded_operands() {

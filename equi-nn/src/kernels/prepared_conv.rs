@@ -5,7 +5,8 @@
 //! batch-1 time. [`PreparedConv2d`] does it once. It borrows its `Conv2d`, so the weights
 //! cannot change while it lives. Two cases are taken apart from [`forward_conv2d`] on flex f32:
 //! - layers that [`winograd::applies`] to and whose output is at least 2x2 (one whole tile):
-//!   [`winograd::conv2d_with`], the same bits as the unprepared Winograd path;
+//!   [`winograd::conv2d_with`], the same bits as the unprepared Winograd path (F(2x2, 3x3)
+//!   filters transformed here, F(4x4, 3x3) ones at the first output that takes them);
 //! - a kernel that covers its whole unpadded input (output 1x1: the paper encoder's head) is
 //!   the product `w [C_out, C_in k_h k_w] x x^T + b`: at batches up to [`MAX_SKINNY_N`], one
 //!   read of the weights packed once ([`SkinnyWeights`], in bfloat16 under
@@ -39,27 +40,44 @@ use super::{forward_conv2d, plain_flex_f32, values_of, winograd, HostWeights};
 /// One layer's prepared Winograd filters, bias and options.
 #[derive(Debug, Clone)]
 pub struct WinogradLayer {
+    /// F(2x2, 3x3) filters, f32 or (under [`HostWeights::Bf16`]) bfloat16.
     filters: winograd::Filters,
+    /// For f32 products: the F(4x4, 3x3) filters, transformed at the first output that
+    /// [`winograd::Tiling::for_output`] gives them (`None` under bfloat16).
+    wide: Option<OnceLock<winograd::Filters>>,
     bias: Option<Vec<f32>>,
     options: ConvOptions<2>,
+}
+
+impl WinogradLayer {
+    /// The filters for an `ho x wo` output of `conv`, the layer these were prepared from.
+    fn filters_for(&self, conv: &Conv2d, [ho, wo]: [usize; 2]) -> &winograd::Filters {
+        match &self.wide {
+            Some(wide) if winograd::Tiling::for_output(ho, wo) == winograd::Tiling::F4x4 => wide
+                .get_or_init(|| {
+                    let w = flex_f32(conv.weight.val()).expect("a Winograd layer's weights");
+                    winograd::Filters::tiled(&w, conv.weight.dims(), winograd::Tiling::F4x4)
+                }),
+            _ => &self.filters,
+        }
+    }
 }
 
 /// [`winograd::conv2d_with`] as a flex operation.
 #[backend_extension(Flex)]
 pub trait PreparedConvBackend: Backend {
-    /// `[B, C_in, H, W] -> [B, C_out, H', W']` with `layer`'s filters and bias.
-    fn conv2d_winograd_prepared(x: FloatTensor<Self>, layer: &WinogradLayer) -> FloatTensor<Self> {
+    /// `[B, C_in, H, W] -> [B, C_out, H', W']` with `filters` and `bias`.
+    fn conv2d_winograd_prepared(
+        x: FloatTensor<Self>,
+        filters: &winograd::Filters,
+        bias: Option<&[f32]>,
+        options: &ConvOptions<2>,
+    ) -> FloatTensor<Self> {
         let xs = x.shape().dims::<4>();
-        let ws = layer.filters.shape();
+        let ws = filters.shape();
         let device = x.device();
-        let y = winograd::conv2d_with(
-            &values_of::<Self>(&x),
-            xs,
-            &layer.filters,
-            layer.bias.as_deref(),
-            &layer.options,
-        );
-        let [ho, wo] = super::tiled_conv::out_hw(xs, ws, &layer.options);
+        let y = winograd::conv2d_with(&values_of::<Self>(&x), xs, filters, bias, options);
+        let [ho, wo] = super::tiled_conv::out_hw(xs, ws, options);
         Self::float_from_data(TensorData::new(y, Shape::new([xs[0], ws[0], ho, wo])), &device)
     }
 }
@@ -193,7 +211,8 @@ impl<'a> PreparedConv2d<'a> {
                 let w = flex_f32(weight)?;
                 let bias = conv.bias.as_ref().map(|b| flex_f32(b.val()));
                 Some(WinogradLayer {
-                    filters: winograd::Filters::new(&w, ws),
+                    filters: winograd::Filters::tiled(&w, ws, winograd::Tiling::F2x2),
+                    wide: Some(OnceLock::new()),
                     bias: bias.map(|b| b.expect("a flex layer's bias is on flex")),
                     options,
                 })
@@ -214,13 +233,15 @@ impl<'a> PreparedConv2d<'a> {
     }
 
     /// Rounds this layer's products to bfloat16: the Winograd filters
-    /// ([`winograd::Filters::to_bf16`]), or, for another layer that [`PatchPairs::applies`]
+    /// ([`winograd::Filters::bf16`]), or, for another layer that [`PatchPairs::applies`]
     /// to, its paired filters at their first use; a kernel that covers its whole input, its
     /// packed weights.
     fn round_to_bf16(&mut self) {
         self.head_weights = HostWeights::Bf16;
         if let Some(layer) = self.winograd.as_mut() {
-            layer.filters = layer.filters.to_bf16();
+            let w = flex_f32(self.conv.weight.val()).expect("a Winograd layer's weights");
+            layer.filters = winograd::Filters::bf16(&w, layer.filters.shape());
+            layer.wide = None;
             return;
         }
         let ws = self.conv.weight.dims();
@@ -243,7 +264,9 @@ impl<'a> PreparedConv2d<'a> {
                 return Tensor::from_dispatch(
                     <burn::backend::Dispatch as PreparedConvBackend>::conv2d_winograd_prepared(
                         x.into_dispatch(),
-                        layer,
+                        layer.filters_for(self.conv, [ho, wo]),
+                        layer.bias.as_deref(),
+                        &layer.options,
                     ),
                 );
             }
@@ -342,7 +365,7 @@ impl<'a> PreparedConvs<'a> {
     }
 
     /// The same layers with their products in `precision`: for [`HostWeights::Bf16`], the
-    /// Winograd layers' ([`winograd::Filters::to_bf16`]), on CPUs with AVX512-BF16 those of
+    /// Winograd layers' ([`winograd::Filters::bf16`]), on CPUs with AVX512-BF16 those of
     /// the other layers that [`PatchPairs::applies`] to, and the weights of a head whose
     /// kernel covers its input; 1x1 kernels stay f32. [`HostWeights::F32`] leaves every layer
     /// as it is.
@@ -380,8 +403,8 @@ mod tests {
     #[test]
     fn computes_the_layers_forward() {
         let device = Device::flex();
-        // (input, output channels, kernel, stride, padding): Winograd (72 and 9 px, the paper's
-        // widths), a 1x1 output (the paper's head, 3x3 on 3x3 unpadded, at batch 1 and 3: the
+        // (input, output channels, kernel, stride, padding): Winograd (12 and 9 px in F(2x2,
+        // 3x3) tiles, 20 px in F(4x4, 3x3) ones), a 1x1 output (the paper's head, 3x3 on 3x3 unpadded, at batch 1 and 3: the
         // packed product's columns), a 3x3 output (Winograd
         // on two partial tiles), a 5x5 stem and a 1x1 shortcut (im2col), ResNet-18's last
         // stride-2 3x3 and 1x1 layers under Frame Averaging and a padded 3x3 output (one
@@ -389,6 +412,7 @@ mod tests {
         let cases = [
             ([1, 64, 12, 12], 64, 3, 1, 1),
             ([2, 128, 9, 9], 64, 3, 1, 1),
+            ([1, 64, 20, 20], 72, 3, 1, 1),
             ([1, 96, 3, 3], 80, 3, 1, 0),
             ([3, 96, 3, 3], 80, 3, 1, 0),
             ([3, 64, 5, 5], 64, 3, 1, 0),
@@ -420,6 +444,11 @@ mod tests {
                 assert!(e < 1e-5, "{xs:?} k{k} s{st} p{p}: {e:.2e}");
             }
             assert_eq!(prepared.winograd.is_some(), winograd);
+            if let Some(layer) = &prepared.winograd {
+                let wide = layer.wide.as_ref().and_then(OnceLock::get).is_some();
+                let f4 = winograd::Tiling::for_output(ho, wo) == winograd::Tiling::F4x4;
+                assert_eq!(wide, f4, "{xs:?}: F(4x4, 3x3) filters built");
+            }
         }
     }
 

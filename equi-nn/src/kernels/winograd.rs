@@ -1,20 +1,25 @@
-//! 3x3 stride-1 convolution by Winograd's minimal filtering F(2x2, 3x3) (Lavin and Gray, 2016).
+//! 3x3 stride-1 convolution by Winograd's minimal filtering F(m x m, 3x3) (Lavin and Gray,
+//! 2016), with output tiles of side m = 2 or 4 ([`Tiling`]).
 //!
-//! Each 2x2 block of outputs is `Y = A^T [(G g G^T) . (B^T d B)] A` for its 4x4 input tile `d`
-//! and each 3x3 filter `g`: per tile and channel pair 16 multiplications instead of 36. Summed
-//! over the input channels the middle product is, for each of the 16 tile positions `e`, one
-//! matrix product `M_e [tiles, C_out] = V_e [tiles, C_in] x U_e [C_in, C_out]`, so the work is
-//! 16 products of 4/9 of the im2col product's size plus the transforms of the input tiles,
-//! the filters and the output tiles. In f32 its error against an f64 sum is within three times
-//! that of burn's direct convolution (tested).
+//! Each m x m block of outputs is `Y = A^T [(G g G^T) . (B^T d B)] A` for its (m + 2)^2 input
+//! tile `d` and each 3x3 filter `g`: per tile and channel pair 16 multiplications for 4 outputs
+//! (F(2x2, 3x3)) or 36 for 16 (F(4x4, 3x3)), instead of 9 per output. Summed over the input
+//! channels the middle product is, for each tile position `e`, one matrix product `M_e [tiles,
+//! C_out] = V_e [tiles, C_in] x U_e [C_in, C_out]`: 4/9 (F(2x2, 3x3)) or 1/4 (F(4x4, 3x3)) of
+//! the im2col product's multiplies, plus the transforms of the input tiles, the filters and
+//! the output tiles. In f32 the error of F(2x2, 3x3) against an f64 sum is within three times
+//! that of burn's direct convolution, that of F(4x4, 3x3) within 1e-5 of the largest output
+//! up to 128 input channels (tested). [`Tiling::for_output`] picks F(4x4, 3x3) for outputs of
+//! at least 16 px a side whose tiles waste little at the edges.
 //!
 //! [`applies`] picks the layers: 3x3, stride and dilation 1, one group, the same padding (at
 //! most 2) on every side, and at least [`CHANNELS_FROM`] input and output channels. Below that,
 //! and for the other layers, the im2col path is as fast or faster. [`conv2d_weight_grad`] is
-//! the filter gradient of the same layers by the same transforms ([`grad_applies`] picks them).
-//! [`Filters::to_bf16`] on a CPU with AVX512-BF16 takes a path of its own (module `paired`):
-//! transforms written for 16-lane vectors that hand the paired bfloat16 products their operands
-//! and read their results without an f32 copy in between.
+//! the filter gradient of the same layers by the F(2x2, 3x3) transforms ([`grad_applies`] picks
+//! them). [`Filters::bf16`] (bfloat16 products, always F(2x2, 3x3)) on a CPU with AVX512-BF16
+//! takes a path of its own (module `paired`): transforms written for 16-lane vectors that hand
+//! the paired bfloat16 products their operands and read their results without an f32 copy in
+//! between.
 
 use burn::tensor::ops::ConvOptions;
 use rayon::prelude::*;
@@ -34,22 +39,109 @@ pub use weight_grad::{conv2d_weight_grad, grad_applies};
 /// bench).
 pub const CHANNELS_FROM: usize = 64;
 
-/// Output tile side.
+/// Output tile side of F(2x2, 3x3), the filtering of the bfloat16 paths and of the filter
+/// gradient.
 const M: usize = 2;
-/// Input tile side, `M + 2`.
+/// Its input tile side, `M + 2`.
 const N: usize = 4;
-/// Tile positions.
+/// Its tile positions.
 const E: usize = N * N;
 /// Tiles transformed together, one per SIMD lane.
 const L: usize = 8;
 
-/// `B^T`: input tile transform.
-const BT: [[f32; N]; N] =
-    [[1.0, 0.0, -1.0, 0.0], [0.0, 1.0, 1.0, 0.0], [0.0, -1.0, 1.0, 0.0], [0.0, 1.0, 0.0, -1.0]];
-/// `G`: filter transform.
-const G: [[f32; 3]; N] = [[1.0, 0.0, 0.0], [0.5, 0.5, 0.5], [0.5, -0.5, 0.5], [0.0, 0.0, 1.0]];
-/// `A^T`: output tile transform.
-const AT: [[f32; N]; M] = [[1.0, 1.0, 1.0, 0.0], [0.0, 1.0, -1.0, -1.0]];
+/// The transforms of Winograd's F(M x M, 3x3) on `N x N` input tiles (`N = M + 2`), on one
+/// column of values: `B^T d` (input tiles), `G g` (filters) and `A^T m` (output tiles). Written
+/// out, so that no multiply by a constant zero or one is left, and the sums that several rows
+/// share are taken once.
+trait Minimal<const M: usize, const N: usize> {
+    fn input(d: [f32; N]) -> [f32; N];
+    fn filter(g: [f32; 3]) -> [f32; N];
+    fn output(m: [f32; N]) -> [f32; M];
+}
+
+/// F(2x2, 3x3), interpolation points 0, 1, -1 and infinity.
+struct F2;
+
+impl Minimal<2, 4> for F2 {
+    #[inline(always)]
+    fn input([d0, d1, d2, d3]: [f32; 4]) -> [f32; 4] {
+        [d0 - d2, d1 + d2, d2 - d1, d1 - d3]
+    }
+
+    #[inline(always)]
+    fn filter([g0, g1, g2]: [f32; 3]) -> [f32; 4] {
+        [g0, 0.5 * (g0 + g1 + g2), 0.5 * (g0 - g1 + g2), g2]
+    }
+
+    #[inline(always)]
+    fn output([m0, m1, m2, m3]: [f32; 4]) -> [f32; 2] {
+        [m0 + m1 + m2, m1 - m2 - m3]
+    }
+}
+
+/// F(4x4, 3x3), interpolation points 0, 1, -1, 2, -2 and infinity:
+/// `B^T = [[4, 0, -5, 0, 1, 0], [0, -4, -4, 1, 1, 0], [0, 4, -4, -1, 1, 0], [0, -2, -1, 2, 1,
+/// 0], [0, 2, -1, -2, 1, 0], [0, 4, 0, -5, 0, 1]]`, `G = [[1/4, 0, 0], [-1/6, -1/6, -1/6],
+/// [-1/6, 1/6, -1/6], [1/24, 1/12, 1/6], [1/24, -1/12, 1/6], [0, 0, 1]]`, `A^T = [[1, 1, 1, 1,
+/// 1, 0], [0, 1, -1, 2, -2, 0], [0, 1, 1, 4, 4, 0], [0, 1, -1, 8, -8, 1]]`.
+struct F4;
+
+impl Minimal<4, 6> for F4 {
+    #[inline(always)]
+    fn input([d0, d1, d2, d3, d4, d5]: [f32; 6]) -> [f32; 6] {
+        let (a, b) = (d4 - 4.0 * d2, d3 - 4.0 * d1);
+        let (c, e) = (d4 - d2, d3 - d1);
+        [4.0 * (d0 - d2) + c, a + b, a - b, c + 2.0 * e, c - 2.0 * e, (d5 - d3) - 4.0 * e]
+    }
+
+    #[inline(always)]
+    fn filter([g0, g1, g2]: [f32; 3]) -> [f32; 6] {
+        const SIXTH: f32 = 1.0 / 6.0;
+        let (s, q) = (g0 + g2, 0.25 * g0 + g2);
+        [
+            0.25 * g0,
+            -SIXTH * (s + g1),
+            -SIXTH * (s - g1),
+            SIXTH * (q + 0.5 * g1),
+            SIXTH * (q - 0.5 * g1),
+            g2,
+        ]
+    }
+
+    #[inline(always)]
+    fn output([m0, m1, m2, m3, m4, m5]: [f32; 6]) -> [f32; 4] {
+        let (s12, d12, s34, d34) = (m1 + m2, m1 - m2, m3 + m4, m3 - m4);
+        [m0 + s12 + s34, d12 + 2.0 * d34, s12 + 4.0 * s34, d12 + 8.0 * d34 + m5]
+    }
+}
+
+/// `y = a x a^T` on `L` lanes, for `x [K, K]` and the transform `a [R, K]` of one column, `f`:
+/// `f` down each column of `x`, then along each row of the result.
+#[inline(always)]
+fn both_sides<const R: usize, const K: usize>(
+    f: impl Fn([f32; K]) -> [f32; R],
+    x: &[[[f32; L]; K]; K],
+) -> [[[f32; L]; R]; R] {
+    let mut t = [[[0f32; L]; K]; R];
+    for j in 0..K {
+        for l in 0..L {
+            let column = f(std::array::from_fn(|k| x[k][j][l]));
+            for (ti, v) in t.iter_mut().zip(column) {
+                ti[j][l] = v;
+            }
+        }
+    }
+    let mut y = [[[0f32; L]; R]; R];
+    for (yi, ti) in y.iter_mut().zip(&t) {
+        for l in 0..L {
+            let row = f(std::array::from_fn(|k| ti[k][l]));
+            for (yij, v) in yi.iter_mut().zip(row) {
+                yij[l] = v;
+            }
+        }
+    }
+    y
+}
 
 /// Floats the transformed inputs and outputs of one chunk of tile rows may hold (4 MiB).
 const BUDGET: usize = 1 << 20;
@@ -115,12 +207,48 @@ fn avx2() -> bool {
     std::arch::is_x86_feature_detected!("avx2")
 }
 
-/// A layer's filters transformed once: `U [E, C_out, C_in]`, `U[e][o][c] = (G w[o][c] G^T)_e`.
-/// [`conv2d`] transforms them per call; a caller whose filters stay fixed over many calls (an
-/// exported encoder at inference) keeps one and calls [`conv2d_with`].
+/// The minimal filtering whose transforms a layer's f32 products take.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Tiling {
+    /// F(2x2, 3x3): 16 products per 2x2 outputs (4 per output).
+    F2x2,
+    /// F(4x4, 3x3): 36 products per 4x4 outputs (2.25 per output), with larger transforms
+    /// and a rounding error several times that of F(2x2, 3x3).
+    F4x4,
+}
+
+impl Tiling {
+    /// The faster tiling for an `ho x wo` output: F(4x4, 3x3) where both sides are at least
+    /// 16 px and its tiles, cropped edges included, do at most 2/3 of the multiplies of
+    /// F(2x2, 3x3)'s. In the `conv_kernels` bench it took 19 px outputs at batch 8 from 2.5
+    /// to 1.3 ms and 36 px ones at batch 1 from 2.5 to 1.6 ms, tied at 18 px (1.44 times fewer
+    /// multiplies) and lost at 10 px and below (1.23 times fewer or less), where its larger
+    /// transforms and filters outweigh the products it saves.
+    pub fn for_output(ho: usize, wo: usize) -> Self {
+        let multiplies = |m: usize| (m + 2) * (m + 2) * ho.div_ceil(m) * wo.div_ceil(m);
+        match ho.min(wo) >= 16 && 3 * multiplies(4) <= 2 * multiplies(2) {
+            true => Tiling::F4x4,
+            false => Tiling::F2x2,
+        }
+    }
+
+    /// The output tile side.
+    pub fn side(self) -> usize {
+        match self {
+            Tiling::F2x2 => 2,
+            Tiling::F4x4 => 4,
+        }
+    }
+}
+
+/// A layer's filters transformed once: `U [E, C_out, C_in]`, `U[e][o][c] = (G w[o][c] G^T)_e`
+/// for the `E` tile positions of its [`Tiling`]. [`conv2d`] transforms them per call; a caller
+/// whose filters stay fixed over many calls (an exported encoder at inference) keeps one and
+/// calls [`conv2d_with`].
 #[derive(Debug, Clone)]
 pub struct Filters {
     u: Operands,
+    tiling: Tiling,
     c_out: usize,
     c_in: usize,
 }
@@ -136,56 +264,87 @@ enum Operands {
 }
 
 impl Filters {
-    /// Transforms `w [C_out, C_in, 3, 3]` (row-major).
-    pub fn new(w: &[f32], w_shape: [usize; 4]) -> Self {
+    /// Transforms `w [C_out, C_in, 3, 3]` (row-major) for f32 products by `tiling`.
+    pub fn tiled(w: &[f32], w_shape: [usize; 4], tiling: Tiling) -> Self {
         let [c_out, c_in, kh, kw] = w_shape;
-        assert_eq!((kh, kw), (3, 3), "Winograd F(2x2, 3x3) filters are 3x3");
+        assert_eq!((kh, kw), (3, 3), "Winograd filters are 3x3");
         assert_eq!(w.len(), c_out * c_in * 9, "filter values against their shape");
-        let mut u = vec![0f32; E * c_in * c_out];
-        let dst = Shared(u.as_mut_ptr());
-        (0..c_out).into_par_iter().for_each(|o| {
-            #[cfg(target_arch = "x86_64")]
-            if avx2() {
-                // SAFETY: the CPU has AVX2.
-                return unsafe { filter_row_avx2(w, c_out, c_in, o, dst) };
-            }
-            filter_row(w, c_out, c_in, o, dst)
-        });
-        Self { u: Operands::F32(u), c_out, c_in }
+        let u = match tiling {
+            Tiling::F2x2 => transform_filters::<2, 4, F2>(w, c_out, c_in),
+            Tiling::F4x4 => transform_filters::<4, 6, F4>(w, c_out, c_in),
+        };
+        Self { u: Operands::F32(u), tiling, c_out, c_in }
     }
 
-    /// The same filters with the products in bfloat16: each transformed input and filter value
-    /// rounded to 8 significant bits, the sums in f32 (an error of a few 1e-3 of the largest
-    /// output, against 1e-6 in f32). On AVX512-BF16 the products do twice the multiply-adds per
-    /// instruction and read half the bytes of filters.
-    pub fn to_bf16(&self) -> Self {
-        let u = match &self.u {
-            #[cfg(target_arch = "x86_64")]
-            Operands::F32(u) if has_bf16() => {
-                Operands::Pairs(paired::filter_pairs(u, self.c_out, self.c_in))
-            }
-            Operands::F32(u) => Operands::Rounded(u.iter().map(|&v| rounded(v)).collect()),
-            bf16 => bf16.clone(),
-        };
-        Self { u, ..*self }
+    /// `w [C_out, C_in, 3, 3]` transformed by F(2x2, 3x3) with the products in bfloat16: each
+    /// transformed input and filter value rounded to 8 significant bits, the sums in f32 (an
+    /// error of a few 1e-3 of the largest output, against 1e-6 in f32). On AVX512-BF16 the
+    /// products do twice the multiply-adds per instruction and read half the bytes of filters;
+    /// elsewhere they give the same rounding at the speed of F(2x2, 3x3) in f32.
+    pub fn bf16(w: &[f32], w_shape: [usize; 4]) -> Self {
+        let Self { u, c_out, c_in, tiling } = Self::tiled(w, w_shape, Tiling::F2x2);
+        let Operands::F32(u) = u else { unreachable!("`tiled` gives f32 filters") };
+        #[cfg(target_arch = "x86_64")]
+        if has_bf16() {
+            let u = Operands::Pairs(paired::filter_pairs(&u, c_out, c_in));
+            return Self { u, tiling, c_out, c_in };
+        }
+        let u = Operands::Rounded(u.iter().map(|&v| rounded(v)).collect());
+        Self { u, tiling, c_out, c_in }
     }
 
     /// `[C_out, C_in, 3, 3]`: the shape of the filters these were transformed from.
     pub fn shape(&self) -> [usize; 4] {
         [self.c_out, self.c_in, 3, 3]
     }
+
+    /// The minimal filtering these filters were transformed for.
+    pub fn tiling(&self) -> Tiling {
+        self.tiling
+    }
+}
+
+/// `U [N N, C_out, C_in]` for `w [C_out, C_in, 3, 3]`, one job per output channel.
+fn transform_filters<const M: usize, const N: usize, T: Minimal<M, N>>(
+    w: &[f32],
+    c_out: usize,
+    c_in: usize,
+) -> Vec<f32> {
+    let mut u = vec![0f32; N * N * c_in * c_out];
+    let dst = Shared(u.as_mut_ptr());
+    (0..c_out).into_par_iter().for_each(|o| {
+        #[cfg(target_arch = "x86_64")]
+        if avx2() {
+            // SAFETY: the CPU has AVX2.
+            return unsafe { filter_row_avx2::<M, N, T>(w, c_out, c_in, o, dst) };
+        }
+        filter_row::<M, N, T>(w, c_out, c_in, o, dst)
+    });
+    u
 }
 
 /// [`filter_row`] compiled for AVX2 (8-lane vectors).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn filter_row_avx2(w: &[f32], c_out: usize, c_in: usize, o: usize, dst: Shared) {
-    filter_row(w, c_out, c_in, o, dst)
+unsafe fn filter_row_avx2<const M: usize, const N: usize, T: Minimal<M, N>>(
+    w: &[f32],
+    c_out: usize,
+    c_in: usize,
+    o: usize,
+    dst: Shared,
+) {
+    filter_row::<M, N, T>(w, c_out, c_in, o, dst)
 }
 
-/// Output channel `o` of [`Filters::new`]: row `o` of every `U_e`.
+/// Output channel `o` of [`transform_filters`]: row `o` of every `U_e`.
 #[inline(always)]
-fn filter_row(w: &[f32], c_out: usize, c_in: usize, o: usize, dst: Shared) {
+fn filter_row<const M: usize, const N: usize, T: Minimal<M, N>>(
+    w: &[f32],
+    c_out: usize,
+    c_in: usize,
+    o: usize,
+    dst: Shared,
+) {
     for c0 in (0..c_in).step_by(L) {
         let lanes = L.min(c_in - c0);
         let mut g = [[[0f32; L]; 3]; 3];
@@ -195,8 +354,8 @@ fn filter_row(w: &[f32], c_out: usize, c_in: usize, o: usize, dst: Shared) {
                 g[k / 3][k % 3][l] = *v;
             }
         }
-        let t = sandwich(&G, &g);
-        for e in 0..E {
+        let t = both_sides(T::filter, &g);
+        for e in 0..N * N {
             // SAFETY: job `o` writes row `o` of every U_e only.
             let row = unsafe {
                 std::slice::from_raw_parts_mut(dst.at((e * c_out + o) * c_in + c0), lanes)
@@ -216,10 +375,12 @@ pub fn conv2d(
     bias: Option<&[f32]>,
     options: &ConvOptions<2>,
 ) -> Vec<f32> {
-    conv2d_with(x, x_shape, &Filters::new(w, w_shape), bias, options)
+    let p = options.padding[0].0;
+    let tiling = Tiling::for_output(x_shape[2] + 2 * p - 2, x_shape[3] + 2 * p - 2);
+    conv2d_with(x, x_shape, &Filters::tiled(w, w_shape, tiling), bias, options)
 }
 
-/// [`conv2d`] with the filters transformed beforehand ([`Filters::new`]).
+/// [`conv2d`] with the filters transformed beforehand ([`Filters::tiled`], [`Filters::bf16`]).
 pub fn conv2d_with(
     x: &[f32],
     x_shape: [usize; 4],
@@ -228,16 +389,34 @@ pub fn conv2d_with(
     options: &ConvOptions<2>,
 ) -> Vec<f32> {
     let [batch, c_in, _, _] = x_shape;
-    let c_out = filters.c_out;
     assert_eq!(c_in, filters.c_in, "input channels against the filters'");
     assert_eq!(x.len(), x_shape.iter().product::<usize>(), "input values against their shape");
-    let layer = Layer::new(x_shape, c_out, options.padding[0].0);
-    #[cfg(target_arch = "x86_64")]
-    if let Operands::Pairs(u) = &filters.u {
-        // SAFETY: pairs are only built where the CPU has AVX512-BF16 (`to_bf16`); `x` and `u`
-        // hold the layer's input and pairs (checked against the shapes above and in `new`).
-        return unsafe { paired::conv2d(x, batch, &layer, u, bias) };
+    let layer = Layer::tiled(x_shape, filters.c_out, options.padding[0].0, filters.tiling.side());
+    match (&filters.u, filters.tiling) {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: pairs are only built where the CPU has AVX512-BF16 (`bf16`); `x` and `u`
+        // hold the layer's input and pairs (checked against the shapes above and in `tiled`).
+        (Operands::Pairs(u), _) => unsafe { paired::conv2d(x, batch, &layer, u, bias) },
+        #[cfg(not(target_arch = "x86_64"))]
+        (Operands::Pairs(_), _) => unreachable!("pairs are only built on x86-64"),
+        (Operands::F32(u), Tiling::F2x2) => run::<2, 4, F2>(x, batch, &layer, u, false, bias),
+        (Operands::F32(u), Tiling::F4x4) => run::<4, 6, F4>(x, batch, &layer, u, false, bias),
+        (Operands::Rounded(u), Tiling::F2x2) => run::<2, 4, F2>(x, batch, &layer, u, true, bias),
+        (Operands::Rounded(u), Tiling::F4x4) => run::<4, 6, F4>(x, batch, &layer, u, true, bias),
     }
+}
+
+/// The f32 products' convolution: per chunk of tile rows, the input transform (its values
+/// rounded to bfloat16 where `round`), the `N N` products with `u` and the output transform.
+fn run<const M: usize, const N: usize, T: Minimal<M, N>>(
+    x: &[f32],
+    batch: usize,
+    layer: &Layer,
+    u: &[f32],
+    round: bool,
+    bias: Option<&[f32]>,
+) -> Vec<f32> {
+    let (c_in, c_out, e) = (layer.c_in, layer.c_out, N * N);
     let mut out = vec![0f32; batch * c_out * layer.ho * layer.wo];
     let rows = batch * layer.ty;
     let (chunks, _) = layer.chunks(rows, 1);
@@ -246,22 +425,18 @@ pub fn conv2d_with(
     (0..chunks).into_par_iter().for_each_init(
         // Each chunk overwrites every element of both buffers it uses, but the tile lanes past
         // the last tile of a position (see `Strip`), which only the cropped outputs read.
-        || (Scratch::new(c_in * E * longest), Scratch::new(c_out * E * longest)),
+        || (Scratch::new(c_in * e * longest), Scratch::new(c_out * e * longest)),
         |(v, m), k| {
             let (r0, r1) = (k * rows / chunks, (k + 1) * rows / chunks);
             let strip = Strip { tiles: (r1 - r0) * layer.tx, stride: (r1 - r0) * layer.tx + L };
-            let (v, m) = (&mut v[..c_in * E * strip.stride], &mut m[..c_out * E * strip.stride]);
-            input_tiles(x, &layer, r0..r1, strip, v);
-            match &filters.u {
-                Operands::F32(u) => products(v, u, strip, c_in, c_out, m),
-                Operands::Rounded(u) => {
-                    round_all(v);
-                    products(v, u, strip, c_in, c_out, m)
-                }
-                Operands::Pairs(_) => unreachable!("paired filters take the paired path above"),
+            let (v, m) = (&mut v[..c_in * e * strip.stride], &mut m[..c_out * e * strip.stride]);
+            input_tiles::<M, N, T>(x, layer, r0..r1, strip, v);
+            if round {
+                round_all(v);
             }
+            products(v, u, strip, e, c_in, c_out, m);
             // SAFETY: the chunks' tile rows are disjoint, and so are the output rows they write.
-            output_tiles(m, dst, &layer, r0..r1, strip, bias);
+            output_tiles::<M, N, T>(m, dst, layer, r0..r1, strip, bias);
         },
     );
     out
@@ -277,7 +452,8 @@ struct Strip {
     stride: usize,
 }
 
-/// A layer's sizes: channels, input, padding, output and tiles per column and row.
+/// A layer's sizes: channels, input, padding, output, output tile side, tile positions and
+/// tiles per column and row.
 struct Layer {
     c_in: usize,
     c_out: usize,
@@ -286,15 +462,24 @@ struct Layer {
     p: usize,
     ho: usize,
     wo: usize,
+    m: usize,
+    e: usize,
     ty: usize,
     tx: usize,
 }
 
 impl Layer {
-    /// The sizes of a layer with input `[B, C_in, H, W]`, `c_out` filters and padding `p`.
-    fn new([_, c_in, h, w]: [usize; 4], c_out: usize, p: usize) -> Self {
+    /// The sizes of a layer with input `[B, C_in, H, W]`, `c_out` filters and padding `p`, in
+    /// the 2x2 output tiles of F(2x2, 3x3).
+    fn new(x_shape: [usize; 4], c_out: usize, p: usize) -> Self {
+        Self::tiled(x_shape, c_out, p, M)
+    }
+
+    /// The same in output tiles of side `m`.
+    fn tiled([_, c_in, h, w]: [usize; 4], c_out: usize, p: usize, m: usize) -> Self {
         let (ho, wo) = (h + 2 * p - 2, w + 2 * p - 2);
-        Self { c_in, c_out, h, w, p, ho, wo, ty: ho.div_ceil(M), tx: wo.div_ceil(M) }
+        let e = (m + 2) * (m + 2);
+        Self { c_in, c_out, h, w, p, ho, wo, m, e, ty: ho.div_ceil(m), tx: wo.div_ceil(m) }
     }
 
     /// How many chunks `rows` tile rows (over all images) are cut into, each of at least
@@ -304,7 +489,7 @@ impl Layer {
     /// steps' own parallel loops still take idle threads). Elsewhere each step is split over
     /// the threads.
     fn chunks(&self, rows: usize, min_rows: usize) -> (usize, bool) {
-        let per_chunk = (BUDGET / (E * (self.c_in + self.c_out) * self.tx)).max(min_rows);
+        let per_chunk = (BUDGET / (self.e * (self.c_in + self.c_out) * self.tx)).max(min_rows);
         let chunks = rows.div_ceil(per_chunk.clamp(1, rows));
         let per_core = rows * self.tx * (self.c_in + self.c_out) > self.c_in * self.c_out;
         match per_core {
@@ -316,15 +501,22 @@ impl Layer {
 
 /// The input tiles of tile rows `rows` (row `r` is row `r % ty` of image `r / ty`) transformed
 /// into `v`: `V [C_in, E, stride]`, `V[c][e][t] = (B^T d_{t,c} B)_e` for `t < tiles`.
-fn input_tiles(x: &[f32], l: &Layer, rows: Range<usize>, strip: Strip, v: &mut [f32]) {
+fn input_tiles<const M: usize, const N: usize, T: Minimal<M, N>>(
+    x: &[f32],
+    l: &Layer,
+    rows: Range<usize>,
+    strip: Strip,
+    v: &mut [f32],
+) {
+    debug_assert_eq!(l.m, M, "the layer's tiles against the transforms'");
     let job = Inputs { x, l, rows, stride: strip.stride };
-    v.par_chunks_mut(E * strip.stride).enumerate().for_each(|(c, vc)| {
+    v.par_chunks_mut(N * N * strip.stride).enumerate().for_each(|(c, vc)| {
         #[cfg(target_arch = "x86_64")]
         if avx2() {
             // SAFETY: the CPU has AVX2.
-            return unsafe { input_channel_avx2(&job, c, vc) };
+            return unsafe { input_channel_avx2::<M, N, T>(&job, c, vc) };
         }
-        input_channel(&job, c, vc)
+        input_channel::<M, N, T>(&job, c, vc)
     });
 }
 
@@ -339,13 +531,21 @@ struct Inputs<'a> {
 /// [`input_channel`] compiled for AVX2 (8-lane vectors).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn input_channel_avx2(job: &Inputs, c: usize, vc: &mut [f32]) {
-    input_channel(job, c, vc)
+unsafe fn input_channel_avx2<const M: usize, const N: usize, T: Minimal<M, N>>(
+    job: &Inputs,
+    c: usize,
+    vc: &mut [f32],
+) {
+    input_channel::<M, N, T>(job, c, vc)
 }
 
 /// Channel `c` of [`input_tiles`]: `vc = V[c]`.
 #[inline(always)]
-fn input_channel(job: &Inputs, c: usize, vc: &mut [f32]) {
+fn input_channel<const M: usize, const N: usize, T: Minimal<M, N>>(
+    job: &Inputs,
+    c: usize,
+    vc: &mut [f32],
+) {
     let Inputs { x, l, ref rows, stride } = *job;
     // One input row, zero-padded to whole groups of L tiles, and the N rows of one tile row
     // split by column phase: `band[i][ph][q]` is column `q M + ph` of row `i`, so that column
@@ -376,9 +576,9 @@ fn input_channel(job: &Inputs, c: usize, vc: &mut [f32]) {
                     copy_lanes(dij, &phases[(j % M) * qw + t0 + j / M..], L);
                 }
             }
-            let t = sandwich(&BT, &d);
+            let t = both_sides(T::input, &d);
             let at = k * l.tx + t0;
-            for e in 0..E {
+            for e in 0..N * N {
                 copy_lanes(&mut vc[e * stride + at..], &t[e / N][e % N], L);
             }
         }
@@ -397,11 +597,20 @@ fn copy_lanes(dst: &mut [f32], src: &[f32], n: usize) {
 }
 
 /// `m = Mt [C_out, E, stride]` with `Mt[o][e][t] = sum_c V[c][e][t] U[e][o][c]`: one product
-/// per tile position `e`, the positions split over the threads.
-fn products(v: &[f32], u: &[f32], strip: Strip, c_in: usize, c_out: usize, m: &mut [f32]) {
+/// per tile position `e < positions`, the positions split over the threads.
+fn products(
+    v: &[f32],
+    u: &[f32],
+    strip: Strip,
+    positions: usize,
+    c_in: usize,
+    c_out: usize,
+    m: &mut [f32],
+) {
     let dst = Shared(m.as_mut_ptr());
     let Strip { tiles, stride } = strip;
-    (0..E).into_par_iter().for_each(|e| {
+    let row = (positions * stride) as isize;
+    (0..positions).into_par_iter().for_each(|e| {
         // SAFETY: product e reads V_e ([tiles, C_in], row stride 1, column stride E stride)
         // and U_e ([C_in, C_out], row stride 1, column stride C_in), and writes Mt's elements
         // [., e, ..tiles] only.
@@ -411,11 +620,11 @@ fn products(v: &[f32], u: &[f32], strip: Strip, c_in: usize, c_out: usize, m: &m
                 c_out,
                 c_in,
                 dst.at(e * stride),
-                (E * stride) as isize,
+                row,
                 1,
                 false,
                 v.as_ptr().add(e * stride),
-                (E * stride) as isize,
+                row,
                 1,
                 u.as_ptr().add(e * c_in * c_out),
                 c_in as isize,
@@ -441,9 +650,9 @@ struct Outputs<'a> {
     bias: Option<&'a [f32]>,
 }
 
-/// The output tiles of tile rows `rows` back in the image `out [B, C_out, ho, wo]`: each 2x2
+/// The output tiles of tile rows `rows` back in the image `out [B, C_out, ho, wo]`: each MxM
 /// block `A^T Mt[o][., t] A` plus the bias, cropped at the right and bottom edges.
-fn output_tiles(
+fn output_tiles<const M: usize, const N: usize, T: Minimal<M, N>>(
     m: &[f32],
     out: Shared,
     l: &Layer,
@@ -456,25 +665,28 @@ fn output_tiles(
         #[cfg(target_arch = "x86_64")]
         if avx2() {
             // SAFETY: the CPU has AVX2.
-            return unsafe { output_channel_avx2(&job, o) };
+            return unsafe { output_channel_avx2::<M, N, T>(&job, o) };
         }
-        output_channel(&job, o)
+        output_channel::<M, N, T>(&job, o)
     });
 }
 
 /// [`output_channel`] compiled for AVX2 (8-lane vectors).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn output_channel_avx2(job: &Outputs, o: usize) {
-    output_channel(job, o)
+unsafe fn output_channel_avx2<const M: usize, const N: usize, T: Minimal<M, N>>(
+    job: &Outputs,
+    o: usize,
+) {
+    output_channel::<M, N, T>(job, o)
 }
 
 /// Output channel `o` of [`output_tiles`].
 #[inline(always)]
-fn output_channel(job: &Outputs, o: usize) {
+fn output_channel<const M: usize, const N: usize, T: Minimal<M, N>>(job: &Outputs, o: usize) {
     let Outputs { m, out, l, ref rows, stride, bias } = *job;
     let add = bias.map_or(0.0, |bias| bias[o]);
-    let mo = &m[o * E * stride..][..E * stride];
+    let mo = &m[o * N * N * stride..][..N * N * stride];
     for (k, r) in rows.clone().enumerate() {
         let (b, y0) = (r / l.ty, (r % l.ty) * M);
         let height = M.min(l.ho - y0);
@@ -490,18 +702,19 @@ fn output_channel(job: &Outputs, o: usize) {
             for (e, row) in x.iter_mut().flatten().enumerate() {
                 copy_lanes(row, &mo[e * stride + k * l.tx + t0..], L);
             }
-            let y = sandwich(&AT, &x);
+            let y = both_sides(T::output, &x);
             for (yi, line) in y.iter().zip(block.chunks_exact_mut(l.wo)) {
                 let line = &mut line[t0 * M..];
                 // Fixed indices into a whole group, then its outputs inside the image.
-                let mut seg = [0f32; L * M];
+                let mut seg = [[0f32; M]; L];
                 for (j, yij) in yi.iter().enumerate() {
                     for (lane, v) in yij.iter().enumerate() {
-                        seg[lane * M + j] = v + add;
+                        seg[lane][j] = v + add;
                     }
                 }
+                let seg = seg.as_flattened();
                 match line.get_mut(..L * M) {
-                    Some(whole) => whole.copy_from_slice(&seg),
+                    Some(whole) => whole.copy_from_slice(seg),
                     None => {
                         let n = line.len();
                         line.copy_from_slice(&seg[..n])
@@ -522,8 +735,11 @@ mod tests {
         t.to_data().try_to_vec::<f32>().unwrap()
     }
 
+    /// F(2x2, 3x3) within three times the error of burn's direct sum against an f64 sum;
+    /// F(4x4, 3x3), whose transforms scale values by up to 8 and 1/24, within 1e-5 of the
+    /// largest output for up to 128 input channels and 4e-5 for 512 (1.5e-5 measured).
     #[test]
-    fn within_three_times_the_error_of_burns_direct_sum() {
+    fn within_the_error_bounds_of_each_tiling() {
         let device = Device::flex();
         // Odd and even sizes (cropped edge tiles), paddings 0-2, channels off the lane width,
         // the CPU preset's 3x3 blocks and the paper's widest.
@@ -532,6 +748,7 @@ mod tests {
             ([1, 13, 7, 10], [9, 13], 0),
             ([3, 8, 5, 6], [11, 8], 2),
             ([8, 32, 20, 20], [32, 32], 1),
+            ([1, 64, 23, 21], [72, 64], 0),
             ([1, 512, 9, 9], [512, 512], 1),
         ];
         for (xs, [c_out, c_in], p) in cases {
@@ -543,12 +760,21 @@ mod tests {
             let (xh, wh, bh) = (host(&x), host(&w), host(&b));
             let reference = direct_f64(&xh, xs, &wh, ws, [1, p], |v| v);
             let burns = burn::tensor::module::conv2d(x, w, None, options.clone());
+            let e_burn = max_rel(&host(&burns), &reference);
+            for tiling in [Tiling::F2x2, Tiling::F4x4] {
+                let ours = conv2d_with(&xh, xs, &Filters::tiled(&wh, ws, tiling), None, &options);
+                let e = max_rel(&ours, &reference);
+                let bound = match tiling {
+                    Tiling::F2x2 => 3.0 * e_burn.max(1e-7),
+                    Tiling::F4x4 if c_in <= 128 => 1e-5,
+                    Tiling::F4x4 => 4e-5,
+                };
+                assert!(
+                    e <= bound,
+                    "{tiling:?} x{xs:?} w{ws:?} p{p}: {e:.2e} (burn's {e_burn:.2e})"
+                );
+            }
             let ours = conv2d(&xh, xs, &wh, ws, None, &options);
-            let (e_ours, e_burn) = (max_rel(&ours, &reference), max_rel(&host(&burns), &reference));
-            assert!(
-                e_ours <= 3.0 * e_burn.max(1e-7),
-                "x{xs:?} w{ws:?} p{p}: {e_ours:.2e} against burn's {e_burn:.2e}"
-            );
             let with_bias = conv2d(&xh, xs, &wh, ws, Some(&bh), &options);
             let plane = reference.len() / (xs[0] * c_out);
             for (k, (a, o)) in with_bias.chunks(plane).zip(ours.chunks(plane)).enumerate() {
@@ -559,6 +785,21 @@ mod tests {
                     .all(|(a, o)| (a - (o + added)).abs() <= 1e-6 * (1.0 + added.abs())));
             }
         }
+    }
+
+    #[test]
+    fn wide_outputs_take_four_by_four_tiles() {
+        use Tiling::{F2x2, F4x4};
+        // Whole tiles of both at 16, 20, 36 and 72 px; 18 px wastes a third of its last F(4x4)
+        // tiles (1.44 times fewer multiplies), 12 and 9 px are under 16 px, and one side
+        // decides.
+        for (side, tiling) in [(16, F4x4), (20, F4x4), (36, F4x4), (72, F4x4), (19, F4x4)] {
+            assert_eq!(Tiling::for_output(side, side), tiling, "{side} px");
+        }
+        for (side, tiling) in [(18, F2x2), (17, F2x2), (12, F2x2), (9, F2x2), (3, F2x2)] {
+            assert_eq!(Tiling::for_output(side, side), tiling, "{side} px");
+        }
+        assert_eq!(Tiling::for_output(72, 9), F2x2);
     }
 
     #[test]

@@ -335,7 +335,7 @@ impl Chunk<'_> {
 
 #[cfg(test)]
 mod tests {
-    use super::super::{conv2d_with, Filters, Operands};
+    use super::super::{conv2d_with, Filters, Operands, Tiling};
     use crate::kernels::bf16_pairs::{has_bf16, rounded};
     use crate::kernels::testing::{direct_f64, host_values, max_rel};
     use burn::tensor::ops::ConvOptions;
@@ -373,8 +373,8 @@ mod tests {
             let x = host_values(xs.iter().product(), 1, 1.0);
             let w = host_values(ws.iter().product(), 2, (1.0 / (9 * c_in) as f32).sqrt());
             let bias = host_values(c_out, 3, 1.0);
-            let f32_filters = Filters::new(&w, ws);
-            let paired = f32_filters.to_bf16();
+            let f32_filters = Filters::tiled(&w, ws, Tiling::F2x2);
+            let paired = Filters::bf16(&w, ws);
             assert!(matches!(paired.u, Operands::Pairs(_)));
             let Operands::F32(u) = &f32_filters.u else { unreachable!() };
             let rounded_filters = Filters {

@@ -12,7 +12,7 @@ use rayon::prelude::*;
 use std::ops::Range;
 
 use super::super::scratch::Scratch;
-use super::{copy_lanes, input_tiles, sandwich, Layer, Shared, Strip, E, L, M, N};
+use super::{copy_lanes, input_tiles, sandwich, Layer, Shared, Strip, E, F2, L, M, N};
 
 /// `A = (A^T)^T`: a 2x2 output block's gradient back to the 4x4 tile positions.
 const A: [[f32; M]; N] = [[1.0, 0.0], [1.0, 1.0], [1.0, -1.0], [0.0, -1.0]];
@@ -67,7 +67,7 @@ pub fn conv2d_weight_grad(
                 let strip = strip((r1 - r0) * layer.tx);
                 let (v, m) =
                     (&mut v[..c_in * E * strip.stride], &mut m[..c_out * E * strip.stride]);
-                input_tiles(x, &layer, r0..r1, strip, v);
+                input_tiles::<M, N, F2>(x, &layer, r0..r1, strip, v);
                 gradient_tiles(dy, &layer, r0..r1, strip, m);
                 accumulate(v, m, strip, c_in, c_out, &mut du);
             }

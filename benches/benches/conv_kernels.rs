@@ -1,7 +1,7 @@
 //! The 3x3 convolution kernels side by side on the layers they serve: Winograd (its filters
 //! transformed per call in the tiling `Tiling::for_output` picks, or once as a prepared layer
-//! does: F(2x2, 3x3) and F(4x4, 3x3) with f32 products, F(2x2, 3x3) with bfloat16 ones) against
-//! the im2col path, and the filter gradient both ways, on the paper encoder's
+//! does: F(2x2, 3x3) and F(4x4, 3x3) with f32 products, F(2x2, 3x3) with bfloat16 ones on
+//! AVX512-BF16) against the im2col path, and the filter gradient both ways, on the paper encoder's
 //! blocks at batch 1 (76 px input: 72, 36, 18 and 9 px maps of 64-512 channels) and at batch
 //! 64, the FA8 ResNet-18's stride-1 blocks (8 rotated 76 px images, and 512 in a training batch
 //! of 64) and the CPU preset's at batch 16 (40 px input). Group `conv_patch`: the layers outside
@@ -61,10 +61,11 @@ fn bench(c: &mut Criterion) {
         g.bench_with_input(BenchmarkId::new("winograd_prepared_f4x4", name), &(), |b, _| {
             b.iter(|| winograd::conv2d_with(&x, xs, &filters, None, &options))
         });
-        let filters = winograd::Filters::bf16(&w, ws);
-        g.bench_with_input(BenchmarkId::new("winograd_prepared_bf16", name), &(), |b, _| {
-            b.iter(|| winograd::conv2d_with(&x, xs, &filters, None, &options))
-        });
+        if let Some(filters) = winograd::Filters::bf16(&w, ws) {
+            g.bench_with_input(BenchmarkId::new("winograd_prepared_bf16", name), &(), |b, _| {
+                b.iter(|| winograd::conv2d_with(&x, xs, &filters, None, &options))
+            });
+        }
         g.bench_with_input(BenchmarkId::new("im2col", name), &(), |b, _| {
             b.iter(|| tiled_conv::conv2d(&x, xs, &w, ws, None, &options))
         });

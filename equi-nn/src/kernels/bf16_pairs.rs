@@ -18,18 +18,6 @@ pub(crate) fn rounded(v: f32) -> f32 {
     bf16::from_f32(v).to_f32()
 }
 
-/// Every value of `v` rounded as [`rounded`] rounds one (to nearest even; a NaN stays a quiet
-/// NaN), without branches so that the loop vectorises: `bits + 0x7fff + lsb`, cut to the upper
-/// 16 bits, where `lsb` is the lowest bit kept.
-pub(crate) fn round_all(v: &mut [f32]) {
-    for x in v {
-        let b = x.to_bits();
-        let even = b.wrapping_add(0x7fff + ((b >> 16) & 1)) & 0xffff_0000;
-        let nan = (b | 0x0040_0000) & 0xffff_0000;
-        *x = f32::from_bits(if b & 0x7fff_ffff > 0x7f80_0000 { nan } else { even });
-    }
-}
-
 /// Whether the CPU has the AVX-512 subsets the paired products use.
 pub(crate) fn has_bf16() -> bool {
     #[cfg(target_arch = "x86_64")]
@@ -196,40 +184,6 @@ pub(crate) mod avx512 {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    proptest::proptest! {
-        #[test]
-        fn rounding_all_rounds_each_value(bits in proptest::collection::vec(proptest::num::u32::ANY, 1..40)) {
-            let mut v: Vec<f32> = bits.iter().map(|&b| f32::from_bits(b)).collect();
-            round_all(&mut v);
-            for (&b, y) in bits.iter().zip(&v) {
-                proptest::prop_assert_eq!(y.to_bits(), rounded(f32::from_bits(b)).to_bits(), "{:#x}", b);
-            }
-        }
-    }
-
-    #[test]
-    fn rounding_all_keeps_ties_infinities_and_nans() {
-        let edges = [
-            0x3f80_8000, // a tie to the even 1
-            0x3f81_8000, // a tie to the even 1 + 2^-6
-            0x3f80_8001,
-            0x7f7f_ffff, // the largest finite value rounds to infinity
-            0x7f80_0000,
-            0xff80_0000,
-            0x7f80_0001, // a signalling NaN becomes a quiet one
-            0xffc0_1234,
-            0x8000_0000,
-            0x0000_8000,
-        ];
-        let mut v: Vec<f32> = edges.iter().map(|&b| f32::from_bits(b)).collect();
-        round_all(&mut v);
-        for (&b, y) in edges.iter().zip(&v) {
-            assert_eq!(y.to_bits(), rounded(f32::from_bits(b)).to_bits(), "{b:#x}");
-        }
-        assert_eq!(v[0], 1.0);
-        assert!(v[3].is_infinite() && v[6].is_nan());
-    }
 
     #[test]
     fn pairs_hold_the_even_entry_low() {

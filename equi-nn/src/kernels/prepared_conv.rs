@@ -20,9 +20,11 @@
 //!
 //! Everything else, and every other backend, is [`forward_conv2d`].
 //!
-//! [`PreparedConvs::with_host_weights`] puts the Winograd layers' products in bfloat16, and,
-//! on CPUs with AVX512-BF16, those of the layers [`PatchPairs`] takes (kernels at least 2 wide
-//! at stride 1 or 2: the stems, FA8's stride-2 3x3 layers) ahead of the cases above.
+//! [`PreparedConvs::with_host_weights`] packs the head's weights in bfloat16 and, on CPUs with
+//! AVX512-BF16, puts the products of the Winograd layers and of the layers [`PatchPairs`]
+//! takes (kernels at least 2 wide at stride 1 or 2: the stems, FA8's stride-2 3x3 layers) in
+//! bfloat16 pairs, ahead of the cases above. Elsewhere those layers keep their f32 products:
+//! the rounding alone would be no faster.
 
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{backend_extension, Backend, Flex, TensorMetadata};
@@ -40,7 +42,7 @@ use super::{forward_conv2d, plain_flex_f32, values_of, winograd, HostWeights};
 /// One layer's prepared Winograd filters, bias and options.
 #[derive(Debug, Clone)]
 pub struct WinogradLayer {
-    /// F(2x2, 3x3) filters, f32 or (under [`HostWeights::Bf16`]) bfloat16.
+    /// F(2x2, 3x3) filters, f32 or (under [`HostWeights::Bf16`] on AVX512-BF16) bfloat16.
     filters: winograd::Filters,
     /// For f32 products: the F(4x4, 3x3) filters, transformed at the first output that
     /// [`winograd::Tiling::for_output`] gives them (`None` under bfloat16).
@@ -232,16 +234,18 @@ impl<'a> PreparedConv2d<'a> {
         }
     }
 
-    /// Rounds this layer's products to bfloat16: the Winograd filters
-    /// ([`winograd::Filters::bf16`]), or, for another layer that [`PatchPairs::applies`]
-    /// to, its paired filters at their first use; a kernel that covers its whole input, its
-    /// packed weights.
+    /// Rounds this layer's products to bfloat16: on CPUs with AVX512-BF16 the Winograd filters
+    /// ([`winograd::Filters::bf16`]), or, for another layer that [`PatchPairs::applies`] to,
+    /// its paired filters at their first use; on every CPU, for a kernel that covers its whole
+    /// input, its packed weights.
     fn round_to_bf16(&mut self) {
         self.head_weights = HostWeights::Bf16;
         if let Some(layer) = self.winograd.as_mut() {
             let w = flex_f32(self.conv.weight.val()).expect("a Winograd layer's weights");
-            layer.filters = winograd::Filters::bf16(&w, layer.filters.shape());
-            layer.wide = None;
+            if let Some(filters) = winograd::Filters::bf16(&w, layer.filters.shape()) {
+                layer.filters = filters;
+                layer.wide = None;
+            }
             return;
         }
         let ws = self.conv.weight.dims();
@@ -364,11 +368,11 @@ impl<'a> PreparedConvs<'a> {
         Self { convs: convs.into_iter().map(PreparedConv2d::new).collect() }
     }
 
-    /// The same layers with their products in `precision`: for [`HostWeights::Bf16`], the
-    /// Winograd layers' ([`winograd::Filters::bf16`]), on CPUs with AVX512-BF16 those of
-    /// the other layers that [`PatchPairs::applies`] to, and the weights of a head whose
-    /// kernel covers its input; 1x1 kernels stay f32. [`HostWeights::F32`] leaves every layer
-    /// as it is.
+    /// The same layers with their products in `precision`: for [`HostWeights::Bf16`], on CPUs
+    /// with AVX512-BF16 the Winograd layers' ([`winograd::Filters::bf16`]) and those of the
+    /// other layers that [`PatchPairs::applies`] to, and on every CPU the weights of a head
+    /// whose kernel covers its input; 1x1 kernels stay f32. [`HostWeights::F32`] leaves every
+    /// layer as it is.
     pub fn with_host_weights(mut self, precision: HostWeights) -> Self {
         if precision == HostWeights::Bf16 {
             self.convs.iter_mut().for_each(PreparedConv2d::round_to_bf16);
@@ -452,9 +456,10 @@ mod tests {
         }
     }
 
-    /// With bfloat16 products the Winograd layers and the paired patch layers move by the
-    /// rounding of their operands (8 significant bits) and the head by that of its weights, no
-    /// further; 1x1 kernels keep their bits.
+    /// With bfloat16 products the Winograd layers and the paired patch layers (on AVX512-BF16)
+    /// move by the rounding of their operands (8 significant bits) and the head by that of its
+    /// weights, no further; 1x1 kernels, and elsewhere the Winograd and patch layers, keep
+    /// their f32 products.
     #[test]
     fn bf16_products_stay_within_their_rounding() {
         let device = Device::flex();
@@ -464,10 +469,10 @@ mod tests {
         // the largest output); the C8 stem (5x5), FA8's 7x7 stem and a stride-2 3x3 layer
         // where the CPU pairs them; a 1x1 shortcut; the head at batch 1 and 2 (its weights).
         let cases = [
-            ([1, 64, 24, 24], 64, 3, 1, 1, true),
-            ([1, 256, 18, 18], 256, 3, 1, 1, true),
-            ([1, 512, 9, 9], 512, 3, 1, 1, true),
-            ([2, 65, 7, 7], 67, 3, 1, 1, true),
+            ([1, 64, 24, 24], 64, 3, 1, 1, paired),
+            ([1, 256, 18, 18], 256, 3, 1, 1, paired),
+            ([1, 512, 9, 9], 512, 3, 1, 1, paired),
+            ([2, 65, 7, 7], 67, 3, 1, 1, paired),
             ([1, 3, 16, 16], 16, 5, 1, 0, paired),
             ([2, 3, 24, 24], 64, 7, 2, 3, paired),
             ([2, 64, 10, 10], 128, 3, 2, 1, paired),

@@ -25,7 +25,7 @@ use burn::tensor::ops::ConvOptions;
 use rayon::prelude::*;
 use std::ops::Range;
 
-use super::bf16_pairs::{has_bf16, round_all, rounded};
+use super::bf16_pairs::{has_bf16, rounded};
 use super::scratch::Scratch;
 use super::Shared;
 
@@ -259,7 +259,9 @@ enum Operands {
     F32(Vec<f32>),
     /// `[E, C_out, C_in / 2]` bfloat16 channel pairs, for the paired products on AVX512-BF16.
     Pairs(Vec<u32>),
-    /// `[E, C_out, C_in]` values rounded to bfloat16, for the f32 products elsewhere.
+    /// `[E, C_out, C_in]` values rounded to bfloat16, multiplied in f32 with the input tiles
+    /// rounded alike: the paired products' reference.
+    #[cfg(test)]
     Rounded(Vec<f32>),
 }
 
@@ -276,21 +278,23 @@ impl Filters {
         Self { u: Operands::F32(u), tiling, c_out, c_in }
     }
 
-    /// `w [C_out, C_in, 3, 3]` transformed by F(2x2, 3x3) with the products in bfloat16: each
-    /// transformed input and filter value rounded to 8 significant bits, the sums in f32 (an
-    /// error of a few 1e-3 of the largest output, against 1e-6 in f32). On AVX512-BF16 the
-    /// products do twice the multiply-adds per instruction and read half the bytes of filters;
-    /// elsewhere they give the same rounding at the speed of F(2x2, 3x3) in f32.
-    pub fn bf16(w: &[f32], w_shape: [usize; 4]) -> Self {
+    /// `w [C_out, C_in, 3, 3]` transformed by F(2x2, 3x3) for bfloat16 products, on a CPU with
+    /// AVX512-BF16 (`None` elsewhere): each transformed input and filter value rounded to 8
+    /// significant bits, the sums in f32 (an error of a few 1e-3 of the largest output, against
+    /// 1e-6 in f32), twice the multiply-adds per instruction and half the bytes of filters.
+    /// Without those instructions the same rounding would multiply in f32, no faster than
+    /// F(2x2, 3x3) and slower than the F(4x4, 3x3) tiles of wide layers.
+    pub fn bf16(w: &[f32], w_shape: [usize; 4]) -> Option<Self> {
+        if !has_bf16() {
+            return None;
+        }
         let Self { u, c_out, c_in, tiling } = Self::tiled(w, w_shape, Tiling::F2x2);
         let Operands::F32(u) = u else { unreachable!("`tiled` gives f32 filters") };
         #[cfg(target_arch = "x86_64")]
-        if has_bf16() {
-            let u = Operands::Pairs(paired::filter_pairs(&u, c_out, c_in));
-            return Self { u, tiling, c_out, c_in };
-        }
-        let u = Operands::Rounded(u.iter().map(|&v| rounded(v)).collect());
-        Self { u, tiling, c_out, c_in }
+        let u = Operands::Pairs(paired::filter_pairs(&u, c_out, c_in));
+        #[cfg(not(target_arch = "x86_64"))]
+        let u = Operands::F32(u);
+        Some(Self { u, tiling, c_out, c_in })
     }
 
     /// `[C_out, C_in, 3, 3]`: the shape of the filters these were transformed from.
@@ -401,13 +405,16 @@ pub fn conv2d_with(
         (Operands::Pairs(_), _) => unreachable!("pairs are only built on x86-64"),
         (Operands::F32(u), Tiling::F2x2) => run::<2, 4, F2>(x, batch, &layer, u, false, bias),
         (Operands::F32(u), Tiling::F4x4) => run::<4, 6, F4>(x, batch, &layer, u, false, bias),
+        #[cfg(test)]
         (Operands::Rounded(u), Tiling::F2x2) => run::<2, 4, F2>(x, batch, &layer, u, true, bias),
+        #[cfg(test)]
         (Operands::Rounded(u), Tiling::F4x4) => run::<4, 6, F4>(x, batch, &layer, u, true, bias),
     }
 }
 
 /// The f32 products' convolution: per chunk of tile rows, the input transform (its values
-/// rounded to bfloat16 where `round`), the `N N` products with `u` and the output transform.
+/// rounded to bfloat16 where `round`, for the paired products' reference), the `N N` products
+/// with `u` and the output transform.
 fn run<const M: usize, const N: usize, T: Minimal<M, N>>(
     x: &[f32],
     batch: usize,
@@ -432,7 +439,7 @@ fn run<const M: usize, const N: usize, T: Minimal<M, N>>(
             let (v, m) = (&mut v[..c_in * e * strip.stride], &mut m[..c_out * e * strip.stride]);
             input_tiles::<M, N, T>(x, layer, r0..r1, strip, v);
             if round {
-                round_all(v);
+                v.iter_mut().for_each(|v| *v = rounded(*v));
             }
             products(v, u, strip, e, c_in, c_out, m);
             // SAFETY: the chunks' tile rows are disjoint, and so are the output rows they write.

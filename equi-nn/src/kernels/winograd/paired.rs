@@ -374,7 +374,7 @@ mod tests {
             let w = host_values(ws.iter().product(), 2, (1.0 / (9 * c_in) as f32).sqrt());
             let bias = host_values(c_out, 3, 1.0);
             let f32_filters = Filters::tiled(&w, ws, Tiling::F2x2);
-            let paired = Filters::bf16(&w, ws);
+            let paired = Filters::bf16(&w, ws).expect("the CPU has AVX512-BF16");
             assert!(matches!(paired.u, Operands::Pairs(_)));
             let Operands::F32(u) = &f32_filters.u else { unreachable!() };
             let rounded_filters = Filters {

@@ -16,10 +16,10 @@
 //! most 2) on every side, and at least [`CHANNELS_FROM`] input and output channels. Below that,
 //! and for the other layers, the im2col path is as fast or faster. [`conv2d_weight_grad`] is
 //! the filter gradient of the same layers by the F(2x2, 3x3) transforms ([`grad_applies`] picks
-//! them). [`Filters::bf16`] (bfloat16 products, always F(2x2, 3x3)) on a CPU with AVX512-BF16
-//! takes a path of its own (module `paired`): transforms written for 16-lane vectors that hand
-//! the paired bfloat16 products their operands and read their results without an f32 copy in
-//! between.
+//! them). [`Filters::bf16`] (bfloat16 products in F(2x2, 3x3) tiles, on a CPU with
+//! AVX512-BF16) takes a path of its own (module `paired`): transforms written for 16-lane
+//! vectors that hand the paired bfloat16 products their operands and read their results
+//! without an f32 copy in between.
 
 use burn::tensor::ops::ConvOptions;
 use rayon::prelude::*;

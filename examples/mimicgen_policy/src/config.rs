@@ -146,8 +146,9 @@ pub enum Precision {
     /// As trained.
     #[default]
     F32,
-    /// Rounded to bfloat16: half the bytes read per denoising step, and the encoder's 3x3
-    /// products in bfloat16 pairs (its features within 1e-2 of f32's).
+    /// Rounded to bfloat16: half the bytes read per denoising step, and on CPUs with
+    /// AVX512-BF16 the encoder's 3x3 products in bfloat16 pairs (its features within 1e-2 of
+    /// f32's).
     Bf16,
 }
 

@@ -301,11 +301,6 @@ impl Filters {
     pub fn shape(&self) -> [usize; 4] {
         [self.c_out, self.c_in, 3, 3]
     }
-
-    /// The minimal filtering these filters were transformed for.
-    pub fn tiling(&self) -> Tiling {
-        self.tiling
-    }
 }
 
 /// `U [N N, C_out, C_in]` for `w [C_out, C_in, 3, 3]`, one job per output channel.

@@ -166,41 +166,6 @@ pub fn applies(x: [usize; 4], w: [usize; 4], options: &ConvOptions<2>) -> bool {
         && x[0] > 0
 }
 
-/// `y = a x b` for `a: [R, K]` and `x: [K, K]` lanes, `b = a^T`: `[R, R]` lanes. The zero
-/// entries of `a` are skipped (a constant matrix, so the tests fold away): half or more of
-/// every transform's entries are zero, and a multiply by zero is not one the compiler may drop.
-#[inline(always)]
-fn sandwich<const R: usize, const K: usize>(
-    a: &[[f32; K]; R],
-    x: &[[[f32; L]; K]; K],
-) -> [[[f32; L]; R]; R] {
-    let mut t = [[[0f32; L]; K]; R];
-    for (i, ai) in a.iter().enumerate() {
-        for (k, &aik) in ai.iter().enumerate() {
-            if aik != 0.0 {
-                for j in 0..K {
-                    for l in 0..L {
-                        t[i][j][l] += aik * x[k][j][l];
-                    }
-                }
-            }
-        }
-    }
-    let mut y = [[[0f32; L]; R]; R];
-    for i in 0..R {
-        for (j, aj) in a.iter().enumerate() {
-            for (k, &ajk) in aj.iter().enumerate() {
-                if ajk != 0.0 {
-                    for l in 0..L {
-                        y[i][j][l] += t[i][k][l] * ajk;
-                    }
-                }
-            }
-        }
-    }
-    y
-}
-
 /// Whether the CPU has AVX2 (the transforms' 8 lanes as one vector).
 #[cfg(target_arch = "x86_64")]
 fn avx2() -> bool {
@@ -285,16 +250,16 @@ impl Filters {
     /// Without those instructions the same rounding would multiply in f32, no faster than
     /// F(2x2, 3x3) and slower than the F(4x4, 3x3) tiles of wide layers.
     pub fn bf16(w: &[f32], w_shape: [usize; 4]) -> Option<Self> {
-        if !has_bf16() {
-            return None;
-        }
-        let Self { u, c_out, c_in, tiling } = Self::tiled(w, w_shape, Tiling::F2x2);
-        let Operands::F32(u) = u else { unreachable!("`tiled` gives f32 filters") };
         #[cfg(target_arch = "x86_64")]
-        let u = Operands::Pairs(paired::filter_pairs(&u, c_out, c_in));
+        if has_bf16() {
+            let Self { u, c_out, c_in, tiling } = Self::tiled(w, w_shape, Tiling::F2x2);
+            let Operands::F32(u) = u else { unreachable!("`tiled` gives f32 filters") };
+            let u = Operands::Pairs(paired::filter_pairs(&u, c_out, c_in));
+            return Some(Self { u, tiling, c_out, c_in });
+        }
         #[cfg(not(target_arch = "x86_64"))]
-        let u = Operands::F32(u);
-        Some(Self { u, tiling, c_out, c_in })
+        let _ = (w, w_shape);
+        None
     }
 
     /// `[C_out, C_in, 3, 3]`: the shape of the filters these were transformed from.

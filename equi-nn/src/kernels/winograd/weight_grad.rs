@@ -12,12 +12,21 @@ use rayon::prelude::*;
 use std::ops::Range;
 
 use super::super::scratch::Scratch;
-use super::{copy_lanes, input_tiles, sandwich, Layer, Shared, Strip, E, F2, L, M, N};
+use super::{both_sides, copy_lanes, input_tiles, Layer, Shared, Strip, E, F2, L, M, N};
 
-/// `A = (A^T)^T`: a 2x2 output block's gradient back to the 4x4 tile positions.
-const A: [[f32; M]; N] = [[1.0, 0.0], [1.0, 1.0], [1.0, -1.0], [0.0, -1.0]];
-/// `G^T`: the 4x4 transformed filter's gradient back to the 3x3 filter.
-const GT: [[f32; N]; 3] = [[1.0, 0.5, 0.5, 0.0], [0.0, 0.5, -0.5, 0.0], [0.0, 0.5, 0.5, 1.0]];
+/// `A = (A^T)^T = [[1, 0], [1, 1], [1, -1], [0, -1]]` on one column: a 2x2 output block's
+/// gradient back to the 4x4 tile positions.
+#[inline(always)]
+fn a([g0, g1]: [f32; M]) -> [f32; N] {
+    [g0, g0 + g1, g0 - g1, -g1]
+}
+
+/// `G^T = [[1, 1/2, 1/2, 0], [0, 1/2, -1/2, 0], [0, 1/2, 1/2, 1]]` on one column: the 4x4
+/// transformed filter's gradient back to the 3x3 filter.
+#[inline(always)]
+fn gt([x0, x1, x2, x3]: [f32; N]) -> [f32; 3] {
+    [x0 + 0.5 * x1 + 0.5 * x2, 0.5 * x1 - 0.5 * x2, 0.5 * x1 + 0.5 * x2 + x3]
+}
 
 /// Tiles that each chunk's products sum over at least (unless the layer has fewer): every
 /// chunk reads and writes all of `dU`, `16 C_out C_in` values.
@@ -148,7 +157,7 @@ fn gradient_channel(
                     }
                 }
             }
-            let t = sandwich(&A, &g);
+            let t = both_sides(a, &g);
             let at = k * l.tx + t0;
             for e in 0..E {
                 copy_lanes(&mut mo[e * stride + at..], &t[e / N][e % N], L);
@@ -202,7 +211,7 @@ fn filter_grad(du: &[f32], c_out: usize, c_in: usize) -> Vec<f32> {
             for (e, xe) in x.iter_mut().flatten().enumerate() {
                 xe[..lanes].copy_from_slice(&du[(e * c_out + o) * c_in + c0..][..lanes]);
             }
-            let g = sandwich(&GT, &x);
+            let g = both_sides(gt, &x);
             for lane in 0..lanes {
                 for (k, d) in row[(c0 + lane) * 9..][..9].iter_mut().enumerate() {
                     *d = g[k / 3][k % 3][lane];
